@@ -1,0 +1,1 @@
+"""The ``nnverify`` command line: a thin click layer over :func:`nnverify.check`."""

@@ -1,0 +1,70 @@
+"""Bound methods chosen by name, and the property margin folded into the last layer.
+
+``bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
+``(layers, lower, upper, keep=False) -> (lower, upper[, info])`` on batches; :data:`METHODS` maps names to them, so adding
+a method means adding an entry here, not editing the layers.
+
+The verifier never bounds ``y`` and then subtracts intervals: for the rows ``A`` of a property's unsafe
+set it bounds the margins ``A y - b`` directly, by composing ``A`` into the network's last affine layer
+(:func:`margin_layers`). The bound of ``y_j - y_i`` then comes from the difference of the two weight
+rows, which is exact for an affine map over a box, where ``[y_j] - [y_i]`` is not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnverify.errors import OptionsError, PropertyError
+from nnverify.interval import interval_bounds
+from nnverify.linear import linear_bounds
+from nnverify.network import Dense, Network, compose
+
+METHODS = {
+    "interval": interval_bounds,
+    "linear": linear_bounds,
+}
+
+
+def get_method(name: str):
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise OptionsError(f"unknown bound method {name!r}; choose one of {', '.join(sorted(METHODS))}") from None
+
+
+def bounds(net: Network, lower, upper, method: str = "interval"):
+    """Sound bounds on the outputs of ``net`` over the boxes ``[lower, upper]``.
+
+    ``lower`` and ``upper`` have shape (n, n_inputs) for a batch of boxes, or (n_inputs,) for one; the
+    result has shape (n, n_outputs) or (n_outputs,). Every output value of every point of a box lies
+    inside its computed interval, for the exact real-number semantics of the stored weights.
+    """
+    fn = get_method(method)
+    lo, hi = _as_batch(net, lower, upper)
+    out_lo, out_hi = fn(net.layers, lo, hi)
+    if np.ndim(lower) == 1:
+        return out_lo[0], out_hi[0]
+    return out_lo, out_hi
+
+
+def _as_batch(net, lower, upper):
+    lo = np.atleast_2d(np.asarray(lower, dtype=np.float64))
+    hi = np.atleast_2d(np.asarray(upper, dtype=np.float64))
+    if lo.shape != hi.shape or lo.shape[1] != net.n_inputs:
+        raise PropertyError(
+            f"bounds need lower and upper of shape (n, {net.n_inputs}), got {lo.shape} and {hi.shape}"
+        )
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
+        raise PropertyError("box bounds must be finite with lower <= upper")
+    return lo, hi
+
+
+def margin_layers(net: Network, A, b) -> tuple:
+    """The layers of ``x -> A net(x) - b``, with ``A`` composed into the last affine layer."""
+    spec = Dense(np.asarray(A, dtype=np.float64), -np.asarray(b, dtype=np.float64))
+    layers = list(net.layers)
+    if isinstance(layers[-1], Dense):
+        layers[-1] = compose(layers[-1], spec)
+    else:
+        layers.append(spec)
+    return tuple(layers)

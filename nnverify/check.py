@@ -1,0 +1,63 @@
+"""``check``: a model file and a property file in, a report out (the one call behind the CLI)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from nnverify.engine import VerifyOptions, verify
+from nnverify.load import load_model
+from nnverify.yaml_spec import load_properties
+
+
+@dataclass(frozen=True, eq=False)
+class Report:
+    model: str
+    properties_file: str
+    options: VerifyOptions
+    results: tuple
+    interrupted: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        """0 all verified, 1 some property violated, 3 none violated but some unknown."""
+        statuses = {r.status.value for r in self.results}
+        if "violated" in statuses:
+            return 1
+        if "unknown" in statuses or self.interrupted:
+            return 3
+        return 0
+
+    def to_json(self) -> dict:
+        from dataclasses import asdict
+
+        return {
+            "model": self.model,
+            "properties_file": self.properties_file,
+            "method": self.options.method,
+            "options": asdict(self.options),
+            "interrupted": self.interrupted,
+            "results": [r.to_json() for r in self.results],
+        }
+
+
+def check(model, properties, options: VerifyOptions | None = None, on_result=None, progress=None) -> Report:
+    """Verify every property of a ``.yaml``/``.vnnlib`` file on a model.
+
+    ``on_result(result)`` is called after each property; ``progress(name)`` returns a progress callback
+    for that property (or None). A Ctrl-C stops the run after the property in hand, whose sound partial
+    result is kept.
+    """
+    opts = (options or VerifyOptions()).check()
+    net = load_model(model)
+    props = load_properties(properties, net)
+    results = []
+    interrupted = False
+    for prop in props:
+        result = verify(net, prop, opts, progress(prop.name) if progress else None)
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+        if result.stop_reason == "interrupted":
+            interrupted = True
+            break
+    return Report(str(model), str(properties), opts, tuple(results), interrupted)

@@ -1,0 +1,302 @@
+"""The verification engine: batched bisection of the input domain and the violation rate.
+
+Each round takes a batch of boxes from the frontier and bounds the property margins ``A y - b`` on
+them. A box is
+
+* **safe** when every unsafe alternative has a margin row proved positive on all of the box,
+* **violated** when some alternative has every margin row proved ``<= 0`` on all of the box,
+* **unknown** otherwise: its centre and a random point are evaluated (a violating point, confirmed
+  by a sound point evaluation, is a counterexample), then it is bisected along the dimension the split
+  heuristic picks, unless it is at ``max_depth``.
+
+Volumes are those of the boxes themselves (float64 products of their sides over the non-degenerate
+inputs). ``lower = violated / domain`` and ``upper = (violated + unknown) / domain``: the volume that
+is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe side of ``upper``,
+never as safe.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from nnverify.bounds import get_method, margin_layers
+from nnverify.errors import OptionsError, PropertyError
+from nnverify.frontier import Frontier
+from nnverify.interval import interval_bounds
+from nnverify.load import load_model
+from nnverify.network import forward
+from nnverify.result import Counterexample, Result, Status, ViolationRate
+from nnverify.spec import Property
+from nnverify.split import SPLITS
+
+
+@dataclass(frozen=True)
+class VerifyOptions:
+    """The long tail of options of :func:`verify`; every field has a working default."""
+
+    method: str = "linear"  #: bound method, a key of nnverify.bounds.METHODS
+    split: str = "smear"  #: split heuristic, a key of nnverify.split.SPLITS
+    timeout: float | None = 60.0  #: seconds for this property; None for no limit
+    max_depth: int = 64  #: a box bisected this many times is left unknown
+    max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
+    precision: float = 1e-3  #: stop once upper - lower <= precision (0: run until decided)
+    decide: bool = False  #: stop at the first confirmed counterexample or the proof
+    batch_size: int = 4096  #: boxes bounded together
+    samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
+    seed: int = 0  #: seed of the sampling
+    max_frontier: int = 1 << 20  #: above this many waiting boxes the search goes depth first
+
+    def check(self) -> "VerifyOptions":
+        get_method(self.method)
+        if self.split not in SPLITS:
+            raise OptionsError(f"unknown split heuristic {self.split!r}; choose one of {', '.join(sorted(SPLITS))}")
+        if self.timeout is not None and not self.timeout > 0:
+            raise OptionsError(f"timeout must be a positive number of seconds, got {self.timeout}")
+        if not (isinstance(self.max_depth, int) and self.max_depth >= 0):
+            raise OptionsError(f"max_depth must be a whole number >= 0, got {self.max_depth}")
+        if not (0 <= self.precision <= 1):
+            raise OptionsError(f"precision must lie in [0, 1], got {self.precision}")
+        if self.batch_size < 1 or self.samples < 0 or (self.max_boxes is not None and self.max_boxes < 1):
+            raise OptionsError("batch_size and max_boxes must be >= 1 and samples >= 0")
+        return self
+
+
+class _Spec:
+    """A property compiled against a network: stacked margin rows and their grouping."""
+
+    def __init__(self, net, prop: Property):
+        m = net.n_outputs
+        polys = prop.unsafe
+        A = np.vstack([p.A for p in polys]) if polys else np.zeros((0, m))
+        b = np.concatenate([p.b for p in polys]) if polys else np.zeros(0)
+        self.layers = margin_layers(net, A, b) if A.shape[0] else None
+        sizes = [p.A.shape[0] for p in polys]
+        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.groups = [np.arange(starts[k], starts[k + 1]) for k in range(len(polys))]
+        self.member = np.zeros((A.shape[0], len(polys)))
+        for k, idx in enumerate(self.groups):
+            self.member[idx, k] = 1.0
+        # Decided without bounds: nothing is unsafe, or an alternative constrains no output at all.
+        self.trivial = "safe" if not polys else "violated" if min(sizes) == 0 else None
+
+    def classify(self, margin_lower, margin_upper):
+        """Per box: (safe, violated) masks from the margin bounds."""
+        n = margin_lower.shape[0]
+        if not self.groups:
+            return np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+        proved = (margin_lower > 0).astype(float) @ self.member  # rows proved positive per alternative
+        open_ = (margin_upper > 0).astype(float) @ self.member  # rows not proved <= 0 per alternative
+        safe = np.all(proved > 0, axis=1)
+        violated = np.any(open_ == 0, axis=1) & ~safe
+        return safe, violated
+
+
+def _select(info, mask):
+    """The part of a bound method's ``info`` that belongs to the boxes in ``mask``."""
+    out = {}
+    for key, value in info.items():
+        out[key] = [(a[mask], b[mask]) for a, b in value] if key == "pre" else value[mask]
+    return out
+
+
+def _volumes(lower, upper, dims):
+    return np.prod((upper - lower)[:, dims], axis=1)
+
+
+def verify(net, prop: Property, options: VerifyOptions | None = None, progress=None, **overrides) -> Result:
+    """Verify ``prop`` on ``net`` by bisection; see :class:`VerifyOptions` for the budget.
+
+    ``verify(net, prop, method="interval", timeout=10)`` works as a shorthand for options. ``progress``,
+    if given, is called as ``progress(resolved_fraction, boxes, seconds)`` after every batch.
+    """
+    opts = replace(options or VerifyOptions(), **overrides).check()
+    net = load_model(net)
+    prop.check_model(net)
+    return _Search(net, prop, opts, progress).run()
+
+
+class _Search:
+    def __init__(self, net, prop, opts, progress):
+        self.net, self.prop, self.opts, self.progress = net, prop, opts, progress
+        self.spec = _Spec(net, prop)
+        self.bound = get_method(opts.method)
+        self.split = SPLITS[opts.split]
+        self.rng = np.random.default_rng(opts.seed)
+        los = np.array([b.lower for b in prop.domain])
+        his = np.array([b.upper for b in prop.domain])
+        widths = his - los
+        self.dims = np.flatnonzero(np.any(widths > 0, axis=0))
+        if np.any(widths[:, self.dims] == 0):
+            raise PropertyError(f"property {prop.name!r}: its input boxes fix different inputs")
+        span = his.max(axis=0) - los.min(axis=0)
+        self.scale = np.where(span > 0, span, 1.0)
+        self.domain_volume = float(_volumes(los, his, self.dims).sum())
+        self.frontier = Frontier(net.n_inputs, opts.max_frontier)
+        self.frontier.push(los, his, 0)
+        self.safe_volume = 0.0
+        self.violated_volume = 0.0
+        self.leaves = []  # unknown boxes that cannot be split further
+        self.boxes = 0
+        self.cex = None
+        self.start = time.perf_counter()
+
+    # ---- points ----
+    def confirm(self, x):
+        """Keep the first point of ``x`` (n, d) that provably violates, as the counterexample."""
+        if self.cex is not None or x.shape[0] == 0 or self.spec.trivial == "safe":
+            return
+        y = forward(self.net, x)
+        hit = np.flatnonzero(self.prop.violates(y))
+        if hit.size == 0:
+            return
+        pts = x[hit[:64]]
+        if self.spec.trivial == "violated":
+            sure = np.ones(pts.shape[0], dtype=bool)
+        else:  # the float forward pass is not proof: a sound bound on the point box must agree
+            _, sure = self.spec.classify(*interval_bounds(self.spec.layers, pts, pts))
+        ok = np.flatnonzero(sure)
+        if ok.size:
+            i = hit[ok[0]]
+            self.cex = Counterexample(x[i].copy(), y[i].copy())
+
+    def sample_boxes(self, lower, upper, per_box):
+        pts = [0.5 * (lower + upper)]
+        for _ in range(per_box):
+            pts.append(lower + self.rng.random(lower.shape) * (upper - lower))
+        return np.concatenate(pts)
+
+    # ---- the search ----
+    def elapsed(self):
+        return time.perf_counter() - self.start
+
+    def unknown_volume_estimate(self):
+        return max(self.domain_volume - self.safe_volume - self.violated_volume, 0.0)
+
+    def stop_reason(self):
+        o = self.opts
+        if not len(self.frontier):
+            return "decided"
+        if o.decide and self.cex is not None:
+            return "decided"
+        if not o.decide and o.precision > 0 and self.unknown_volume_estimate() <= o.precision * self.domain_volume:
+            return "precision"
+        if o.timeout is not None and self.elapsed() >= o.timeout:
+            return "timeout"
+        if o.max_boxes is not None and self.boxes >= o.max_boxes:
+            return "max_boxes"
+        return None
+
+    def run(self) -> Result:
+        dom = self.frontier.arrays()
+        self.confirm(self.sample_boxes(dom[0], dom[1], max(1, 256 // dom[0].shape[0])))
+        reason, inflight = None, None
+        try:
+            while (reason := self.stop_reason()) is None:
+                inflight = self.frontier.pop(self.opts.batch_size)
+                self.step(*inflight)
+                inflight = None
+                if self.progress is not None:
+                    self.progress(1.0 - self.unknown_volume_estimate() / self.domain_volume, self.boxes, self.elapsed())
+        except KeyboardInterrupt:
+            reason = "interrupted"
+            if inflight is not None:  # counted as unknown again: conservative even if half committed
+                self.frontier.push(inflight[0], inflight[1], inflight[2])
+        if reason == "decided" and self.leaves:
+            reason = "max_depth"
+        return self.finish(reason)
+
+    def step(self, lower, upper, depth):
+        spec, opts = self.spec, self.opts
+        self.boxes += lower.shape[0]
+        if spec.trivial is not None:
+            total = float(_volumes(lower, upper, self.dims).sum())
+            if spec.trivial == "safe":
+                self.safe_volume += total
+            else:
+                self.confirm(0.5 * (lower[:1] + upper[:1]))
+                self.violated_volume += total
+            return
+        m_lo, m_hi, info = self.bound(spec.layers, lower, upper, keep=True)
+        safe, violated = spec.classify(m_lo, m_hi)
+        unknown = ~(safe | violated)
+        if self.cex is None and violated.any():
+            self.confirm(0.5 * (lower[violated][:1] + upper[violated][:1]))
+        u_lo, u_hi, u_depth = lower[unknown], upper[unknown], depth[unknown]
+        if self.cex is None and u_lo.shape[0]:
+            self.confirm(self.sample_boxes(u_lo, u_hi, 1))
+        children = None
+        if u_lo.shape[0]:
+            if not unknown.all():
+                info = _select(info, unknown)
+            dims = self.split(spec.layers, u_lo, u_hi, self.scale, m_lo[unknown], info, spec.groups)
+            rows = np.arange(u_lo.shape[0])
+            mid = 0.5 * (u_lo[rows, dims] + u_hi[rows, dims])
+            can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
+            if not can.all():
+                self.leaves.append((u_lo[~can], u_hi[~can]))
+            if can.any():
+                r, d, mv = rows[can], dims[can], mid[can]
+                left_hi, right_lo = u_hi[can].copy(), u_lo[can].copy()
+                left_hi[np.arange(r.size), d] = mv
+                right_lo[np.arange(r.size), d] = mv
+                children = (np.concatenate([u_lo[can], right_lo]), np.concatenate([left_hi, u_hi[can]]),
+                            np.concatenate([u_depth[can] + 1, u_depth[can] + 1]))
+        # commit
+        if children is not None:
+            self.frontier.push(*children)
+        self.safe_volume += float(_volumes(lower[safe], upper[safe], self.dims).sum())
+        self.violated_volume += float(_volumes(lower[violated], upper[violated], self.dims).sum())
+
+    def finish(self, reason) -> Result:
+        lo_f, hi_f = self.frontier.arrays()
+        parts = [(lo_f, hi_f)] + self.leaves
+        u_lo = np.concatenate([p[0] for p in parts])
+        u_hi = np.concatenate([p[1] for p in parts])
+        u_vol = _volumes(u_lo, u_hi, self.dims)
+        unknown_volume = float(u_vol.sum())
+        n_unknown = u_lo.shape[0]
+        dom = self.domain_volume
+        lower = self.violated_volume / dom * (1 - 1e-12)
+        upper = min(1.0, (self.violated_volume + unknown_volume) / dom * (1 + 1e-12))
+        estimate, ci = lower, (lower, lower)
+        if n_unknown == 0:
+            upper = lower = self.violated_volume / dom if self.violated_volume else 0.0
+            lower, upper = min(lower, 1.0), min(upper, 1.0)
+            estimate, ci = lower, (lower, upper)
+        elif self.opts.samples:
+            estimate, ci, pts = self._estimate(u_lo, u_hi, u_vol, lower, unknown_volume / dom)
+            self.confirm(pts)
+        if self.cex is not None:
+            status = Status.VIOLATED
+        elif n_unknown == 0 and self.violated_volume == 0:
+            status = Status.VERIFIED
+        else:
+            status = Status.UNKNOWN
+        if status is Status.VERIFIED:
+            lower = upper = estimate = 0.0
+            ci = (0.0, 0.0)
+        rate = ViolationRate(lower, upper, min(max(estimate, lower), upper),
+                             (max(ci[0], lower), min(ci[1], upper)))
+        volumes = {"domain": dom, "safe": self.safe_volume, "violated": self.violated_volume,
+                   "unknown": unknown_volume, "unknown_boxes": int(n_unknown)}
+        return Result(self.prop, status, rate, self.cex, self.boxes, self.elapsed(), reason, volumes,
+                      self.opts.method, self.opts.split)
+
+    def _estimate(self, u_lo, u_hi, u_vol, lower, gap):
+        """Uniform samples over the unknown boxes: lower + gap * (Wilson 95% interval of the hit rate)."""
+        n = self.opts.samples
+        total = u_vol.sum()
+        if total > 0:
+            idx = self.rng.choice(u_lo.shape[0], size=n, p=u_vol / total)
+        else:
+            idx = self.rng.integers(0, u_lo.shape[0], size=n)
+        pts = u_lo[idx] + self.rng.random((n, u_lo.shape[1])) * (u_hi[idx] - u_lo[idx])
+        hits = int(self.prop.violates(forward(self.net, pts)).sum())
+        p = hits / n
+        z = 1.959963984540054
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        return lower + gap * p, (lower + gap * max(centre - half, 0.0), lower + gap * min(centre + half, 1.0)), pts

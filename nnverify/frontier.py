@@ -1,0 +1,56 @@
+"""The frontier of boxes still to examine, bucketed by depth.
+
+Boxes come out largest first (shallowest depth: breadth first), which shrinks the unknown volume, and
+so the gap between the violation-rate bounds, fastest. Once the frontier holds more than ``cap``
+boxes it hands out the deepest first (depth first), which resolves boxes without growing it, so
+memory stays bounded however long the search runs: about ``cap + max_depth * batch`` boxes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Frontier:
+    def __init__(self, dim: int, cap: int):
+        self.dim, self.cap = dim, cap
+        self.buckets = {}  # depth -> list of (lower, upper) chunks
+        self.size = 0
+
+    def __len__(self):
+        return self.size
+
+    def push(self, lower, upper, depth):
+        depth = np.broadcast_to(np.asarray(depth), (lower.shape[0],))
+        for d in np.unique(depth):
+            m = depth == d
+            chunk = (lower, upper) if m.all() else (lower[m], upper[m])
+            self.buckets.setdefault(int(d), []).append(chunk)
+            self.size += chunk[0].shape[0]
+
+    def pop(self, n: int):
+        """Up to ``n`` boxes, as (lower, upper, depth)."""
+        los, his, deps, got = [], [], [], 0
+        while got < n and self.buckets:
+            d = max(self.buckets) if self.size > self.cap else min(self.buckets)
+            chunks = self.buckets[d]
+            lo, hi = chunks.pop()
+            if not chunks:
+                del self.buckets[d]
+            take = min(n - got, lo.shape[0])
+            if take < lo.shape[0]:
+                self.buckets.setdefault(d, []).append((lo[take:], hi[take:]))
+                lo, hi = lo[:take], hi[:take]
+            los.append(lo), his.append(hi), deps.append(np.full(take, d))
+            got += take
+            self.size -= take
+        if not los:
+            return np.empty((0, self.dim)), np.empty((0, self.dim)), np.empty(0, dtype=int)
+        return np.concatenate(los), np.concatenate(his), np.concatenate(deps)
+
+    def arrays(self):
+        """Every box still in the frontier (for the final accounting)."""
+        chunks = [(lo, hi) for cs in self.buckets.values() for lo, hi in cs]
+        if not chunks:
+            return np.empty((0, self.dim)), np.empty((0, self.dim))
+        return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])

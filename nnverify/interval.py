@@ -1,0 +1,91 @@
+"""Interval bound propagation (Moore arithmetic), one pure function per layer kind.
+
+A box ``[l, u]`` is carried layer by layer. An affine layer works in centre/radius form::
+
+    c = (l + u) / 2,  r = (u - l) / 2,   W x + b  in  [W c + b - |W| r,  W c + b + |W| r]
+
+which is the exact range of an affine map over a box. Monotone activations (ReLU, LeakyReLU with
+alpha >= 0, Tanh, Sigmoid) map the end points: ``[f(l), f(u)]``, also exact.
+
+Soundness under rounding: the float64 results are widened by a rigorous a-priori error term (see
+:mod:`nnverify.fparith` and :func:`dense_slack`): ``(2 gamma(k+1) + 10u)·(rowsum|W|·max|x| + |b|)``
+covers every rounding of the step (centre, radius, both products, the final sums), and the layer's own
+error terms cover fused weights. Tanh and Sigmoid are
+widened by 16 ulps relative, well above the few-ulp error of the math library's ``tanh``/``exp``, and
+clipped to their ranges.
+
+All functions take and return batches: ``lower`` and ``upper`` of shape (n, size).
+"""
+
+import numpy as np
+
+from nnverify.fparith import ETA, SLACK, U, down, gamma, up, widen
+from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
+
+
+def dense_slack(layer: Dense):
+    """Per-unit ``(p, q)``: the rounding slack of one interval step is ``max|x| * p + q``.
+
+    With ``R = rowsum|W| * max|x| + |b|``, the rounding of ``c``, ``r``, the two products, ``yr + s``
+    and ``yc -+ t`` together stay below ``(2 gamma(k+1) + 10u) R`` plus the layer's own error terms and
+    ``(2k + 4)`` underflows; ``SLACK`` covers the rounding of computing the slack itself.
+    """
+    g = 2 * gamma(layer.in_size + 1) + 10 * U
+    p = (g * layer.row_sums + layer.w_err) * SLACK
+    q = (g * np.abs(layer.b) + layer.b_err) * SLACK + (2 * layer.in_size + 4) * ETA
+    return p, q
+
+
+def _ibp_dense(layer: Dense, lower, upper):
+    c = 0.5 * (lower + upper)
+    r = 0.5 * (upper - lower)
+    yc = c @ layer.W.T + layer.b
+    yr = r @ layer.abs_W.T
+    big = np.abs(c).max(axis=1, keepdims=True) + r.max(axis=1, keepdims=True)  # >= max|x| over the box
+    p, q = dense_slack(layer)
+    t = yr + (big * p + q)
+    return yc - t, yc + t
+
+
+def _ibp_relu(layer: ReLU, lower, upper):
+    return np.maximum(lower, 0.0), np.maximum(upper, 0.0)
+
+
+def _ibp_leaky_relu(layer: LeakyReLU, lower, upper):
+    a = layer.alpha
+    lo = np.where(lower >= 0, lower, down(a * lower))
+    hi = np.where(upper >= 0, upper, up(a * upper))
+    return lo, hi
+
+
+def _ibp_tanh(layer: Tanh, lower, upper):
+    lo, hi = widen(np.tanh(lower), np.tanh(upper), 16 * U)
+    return np.maximum(lo, -1.0), np.minimum(hi, 1.0)
+
+
+def _ibp_sigmoid(layer: Sigmoid, lower, upper):
+    lo, hi = widen(_sigmoid(lower), _sigmoid(upper), 16 * U)
+    return np.maximum(lo, 0.0), np.minimum(hi, 1.0)
+
+
+IBP = {
+    Dense: _ibp_dense,
+    ReLU: _ibp_relu,
+    LeakyReLU: _ibp_leaky_relu,
+    Tanh: _ibp_tanh,
+    Sigmoid: _ibp_sigmoid,
+}
+
+
+def interval_bounds(layers, lower, upper, keep: bool = False):
+    """Propagate a batch of boxes through ``layers``.
+
+    Returns ``(lower, upper)`` of the output, or with ``keep=True`` also a dict whose ``pre`` lists
+    the bounds entering each layer (the pre-activation bounds the split heuristics look at).
+    """
+    pre = []
+    for layer in layers:
+        if keep:
+            pre.append((lower, upper))
+        lower, upper = IBP[type(layer)](layer, lower, upper)
+    return (lower, upper, {"pre": pre}) if keep else (lower, upper)

@@ -1,0 +1,134 @@
+"""Symbolic linear bounds, propagated forward (symbolic intervals with the ReLU triangle relaxation).
+
+Every unit ``z`` carries two linear functions of the input ``x``, valid on the box::
+
+    Ll·[x; 1] - el  <=  z(x)  <=  Lu·[x; 1] + eu
+
+with coefficients ``Ll``, ``Lu`` of shape (n, d+1, units) (the last row is the constant term) and
+``el``, ``eu`` >= 0 rigorous bounds of the rounding error made so far. An affine layer maps them
+exactly (``W+ Ll + W- Lu`` for the lower one); a ReLU with pre-activation bounds ``[l, u]`` that
+straddle 0 gets the upper line ``s (z - l)`` with ``s = u / (u - l)`` rounded up, and the lower line
+``z`` when ``u > -l``, else ``0`` (the adaptive choice of CROWN/DeepPoly). Concrete bounds of each
+layer are the minimum and maximum of these functions over the box, intersected with the interval
+bounds. Other activations are bounded by their interval image (a constant function).
+
+Rounding: each step adds to ``el``/``eu`` an a-priori bound of its own rounding error (the same
+``(2 gamma + 10u)`` form as the interval method, on the sums of absolute coefficients times
+``max(max|x|, 1)``), so the bounds hold for the real-number semantics of the stored weights.
+
+The cost is about ``2 (d + 1)`` times that of interval propagation: meant for the small input
+dimension of control policies (ACAS Xu has 5 inputs).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnverify.fparith import ETA, SLACK, U, gamma
+from nnverify.interval import IBP, _ibp_dense
+from nnverify.network import Dense, ReLU
+
+
+class _State:
+    """Linear bounds of one layer's units for a batch of boxes."""
+
+    def __init__(self, Ll, Lu, el, eu, lo, hi):
+        self.Ll, self.Lu, self.el, self.eu, self.lo, self.hi = Ll, Lu, el, eu, lo, hi
+
+
+def _abs_sum(F):
+    """Sum of |coefficients| over the input rows and the constant: (n, units)."""
+    return np.abs(F).sum(axis=1)
+
+
+def _concretize(F, c, r, xa, lower: bool):
+    """Min (or max) of ``F·[x; 1]`` over the box ``c +- r``, rounded outward."""
+    coef = F[:, :-1, :]
+    val = np.einsum("ndm,nd->nm", coef, c) + F[:, -1, :]
+    rad = np.einsum("ndm,nd->nm", np.abs(coef), r)
+    d = c.shape[1]
+    err = (2 * gamma(d + 2) + 10 * U) * _abs_sum(F) * xa * SLACK + (2 * d + 4) * ETA
+    return val - rad - err if lower else val + rad + err
+
+
+def _lin_dense(layer: Dense, s: _State, box):
+    c, r, xa = box
+    n, d1, k = s.Ll.shape
+    m = layer.out_size
+    Wp, Wn = np.maximum(layer.W, 0.0), np.minimum(layer.W, 0.0)
+    both = np.concatenate([s.Ll, s.Lu]).reshape(-1, k) @ np.concatenate([Wp, Wn]).T  # (2 n d1, 2m)
+    both = both.reshape(2, n, d1, 2 * m)
+    Ll = both[0, :, :, :m] + both[1, :, :, m:]
+    Lu = both[1, :, :, :m] + both[0, :, :, m:]
+    Ll[:, -1, :] += layer.b
+    Lu[:, -1, :] += layer.b
+    # rounding of the new coefficients, as a bound on the function values over the box
+    g = 2 * gamma(2 * k + 2) + 10 * U
+    spread = (_abs_sum(s.Ll) + _abs_sum(s.Lu)) @ layer.abs_W.T + np.abs(layer.b)
+    zmax = np.maximum(np.abs(s.lo), np.abs(s.hi)).max(axis=1, keepdims=True)
+    own = layer.w_err * zmax + layer.b_err  # the layer's own (fusion) error terms
+    extra = (g * spread * xa + own) * SLACK + (2 * k + 4) * ETA
+    grow = 1 + gamma(2 * k + 2)
+    el = (s.el @ Wp.T - s.eu @ Wn.T) * grow + extra
+    eu = (s.eu @ Wp.T - s.el @ Wn.T) * grow + extra
+    lo = _concretize(Ll, c, r, xa, True) - el
+    hi = _concretize(Lu, c, r, xa, False) + eu
+    ibp_lo, ibp_hi = _ibp_dense(layer, s.lo, s.hi)
+    return _State(Ll, Lu, el, eu, np.maximum(lo, ibp_lo), np.minimum(hi, ibp_hi))
+
+
+def _lin_relu(layer: ReLU, s: _State, box):
+    c, r, xa = box
+    lo, hi = s.lo, s.hi
+    on, off = lo >= 0, hi <= 0
+    mid = ~(on | off)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(mid, hi / (hi - lo), 0.0) * (1 + 4 * U)  # >= u / (u - l): a valid upper line
+    up_scale = np.where(on, 1.0, slope)[:, None, :]
+    Lu = s.Lu * up_scale
+    Lu[:, -1, :] -= np.where(mid, slope * lo, 0.0)
+    keep_lower = on | (mid & (hi > -lo))
+    Ll = s.Ll * keep_lower[:, None, :]
+    round_err = np.where(mid, 3 * U * (slope * _abs_sum(s.Lu) + slope * np.abs(lo)) * xa * SLACK + ETA, 0.0)
+    eu = np.where(on, s.eu, slope * s.eu * (1 + 2 * U) + round_err)
+    el = np.where(keep_lower, s.el, 0.0)
+    return _State(Ll, Lu, el, eu, np.maximum(lo, 0.0), np.maximum(hi, 0.0))
+
+
+def _lin_constant(layer, s: _State, box):
+    """Any monotone activation: its interval image as a constant function."""
+    lo, hi = IBP[type(layer)](layer, s.lo, s.hi)
+    n, d1, m = s.Ll.shape
+    Ll = np.zeros((n, d1, m))
+    Lu = np.zeros((n, d1, m))
+    Ll[:, -1, :], Lu[:, -1, :] = lo, hi
+    zeros = np.zeros((n, m))
+    return _State(Ll, Lu, zeros, zeros, lo, hi)
+
+
+LINEAR = {Dense: _lin_dense, ReLU: _lin_relu}
+
+
+def linear_bounds(layers, lower, upper, keep: bool = False):
+    """Bounds of a batch of boxes through ``layers`` by forward symbolic linear bounds.
+
+    With ``keep=True`` also returns a dict with ``pre`` (the bounds entering each layer) and
+    ``coef`` (n, d, outputs): the input coefficients of the outputs' lower linear bounds.
+    """
+    n, d = lower.shape
+    c = 0.5 * (lower + upper)
+    r = 0.5 * (upper - lower)
+    xa = np.maximum(np.abs(c).max(axis=1, keepdims=True) + r.max(axis=1, keepdims=True), 1.0)
+    eye = np.zeros((n, d + 1, d))
+    eye[:, np.arange(d), np.arange(d)] = 1.0
+    zeros = np.zeros((n, d))
+    s = _State(eye, eye.copy(), zeros, zeros, lower, upper)
+    box = (c, r, xa)
+    pre = []
+    for layer in layers:
+        if keep:
+            pre.append((s.lo, s.hi))
+        s = LINEAR.get(type(layer), _lin_constant)(layer, s, box)
+    if keep:
+        return s.lo, s.hi, {"pre": pre, "coef": s.Ll[:, :-1, :]}
+    return s.lo, s.hi

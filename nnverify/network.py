@@ -1,0 +1,242 @@
+"""The network model: a small, explicit tuple of layers, and the plain forward pass.
+
+Loaders (ONNX, torch) only build this model. Every affine piece of a network ends up in a ``Dense``
+layer; consecutive affine maps are fused into one by :func:`compose`, which keeps a rigorous bound of
+the rounding error of the fused weights, so that bounds computed on the fused layer still hold for the
+real-number semantics of the stored weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nnverify.errors import ModelError
+from nnverify.fparith import ETA, SLACK, U, gamma
+
+
+@dataclass(frozen=True, eq=False)
+class Dense:
+    """``y = W x + b``, with ``W`` of shape (out, in).
+
+    ``w_err`` and ``b_err`` (shape (out,), non-negative) bound how far the stored float64 values are
+    from the exact real ones when the layer was computed from others (fusion, a division, folded batch
+    norm): ``|(W_true - W) x|_j <= w_err_j * max|x|`` and ``|b_true - b|_j <= b_err_j``. They are zero
+    for weights read as they are from a file.
+    """
+
+    W: np.ndarray
+    b: np.ndarray
+    w_err: np.ndarray = None
+    b_err: np.ndarray = None
+    abs_W: np.ndarray = field(init=False, repr=False, default=None)  # |W|, derived
+    row_sums: np.ndarray = field(init=False, repr=False, default=None)  # sum_i |W_ji|, derived
+
+    def __post_init__(self):
+        W = np.asarray(self.W, dtype=np.float64)
+        b = np.asarray(self.b, dtype=np.float64).reshape(-1)
+        if W.ndim != 2 or b.shape != (W.shape[0],):
+            raise ModelError(f"Dense layer needs W (out, in) and b (out,), got {W.shape} and {b.shape}")
+        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
+            raise ModelError("Dense layer has a weight or bias that is NaN or infinite")
+        zeros = np.zeros(W.shape[0])
+        w_err = zeros if self.w_err is None else np.asarray(self.w_err, dtype=np.float64)
+        b_err = zeros if self.b_err is None else np.asarray(self.b_err, dtype=np.float64)
+        abs_W = np.abs(W)
+        derived = (("W", W), ("b", b), ("w_err", w_err), ("b_err", b_err), ("abs_W", abs_W),
+                   ("row_sums", abs_W.sum(axis=1)))
+        for name, value in derived:
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def in_size(self) -> int:
+        return self.W.shape[1]
+
+    @property
+    def out_size(self) -> int:
+        return self.W.shape[0]
+
+    @property
+    def exact(self) -> bool:
+        """True when the stored weights are the exact ones (no rounding error carried)."""
+        return not (np.any(self.w_err) or np.any(self.b_err))
+
+    @property
+    def weights_exact(self) -> bool:
+        return not np.any(self.w_err)
+
+
+@dataclass(frozen=True)
+class ReLU:
+    """``max(x, 0)``, element-wise."""
+
+
+@dataclass(frozen=True)
+class LeakyReLU:
+    """``x`` if ``x >= 0`` else ``alpha * x``; ``alpha >= 0`` keeps it monotone."""
+
+    alpha: float = 0.01
+
+    def __post_init__(self):
+        if not (np.isfinite(self.alpha) and self.alpha >= 0):
+            raise ModelError(f"LeakyReLU needs a slope alpha >= 0, got {self.alpha}")
+
+
+@dataclass(frozen=True)
+class Tanh:
+    """``tanh(x)``, element-wise."""
+
+
+@dataclass(frozen=True)
+class Sigmoid:
+    """``1 / (1 + exp(-x))``, element-wise."""
+
+
+ACTIVATIONS = (ReLU, LeakyReLU, Tanh, Sigmoid)
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """A feed-forward network: ``layers`` applied in order to a flat input vector.
+
+    ``input_shape`` is the shape the model was exported with (batch dimension included when the
+    file had one); the verifier works on the flattened vector of ``n_inputs`` values.
+    """
+
+    layers: tuple
+    input_shape: tuple = ()
+    input_name: str = "input"
+    output_name: str = "output"
+    source: str = ""
+    sizes: tuple = field(init=False, default=())
+
+    def __post_init__(self):
+        layers = tuple(self.layers)
+        if not layers:
+            raise ModelError(f"{self.source or 'network'}: the network has no layers")
+        if not isinstance(layers[0], Dense):
+            raise ModelError(f"{self.source or 'network'}: the first layer must be affine")
+        sizes = [layers[0].in_size]
+        for layer in layers:
+            if isinstance(layer, Dense):
+                if layer.in_size != sizes[-1]:
+                    raise ModelError(
+                        f"{self.source or 'network'}: a layer takes {layer.in_size} inputs "
+                        f"but the one before gives {sizes[-1]}"
+                    )
+                sizes.append(layer.out_size)
+            elif not isinstance(layer, ACTIVATIONS):
+                raise ModelError(f"unknown layer {layer!r}")
+            else:
+                sizes.append(sizes[-1])
+        object.__setattr__(self, "layers", layers)
+        object.__setattr__(self, "sizes", tuple(sizes))
+        if not self.input_shape:
+            object.__setattr__(self, "input_shape", (sizes[0],))
+
+    @property
+    def n_inputs(self) -> int:
+        return self.sizes[0]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.sizes[-1]
+
+    @property
+    def n_params(self) -> int:
+        return sum(l.W.size + l.b.size for l in self.layers if isinstance(l, Dense))
+
+    def __call__(self, x):
+        return forward(self, x)
+
+
+def forward(net: Network, x) -> np.ndarray:
+    """The plain float64 forward pass of a batch ``x`` of shape (n, n_inputs) (or one point)."""
+    x = np.asarray(x, dtype=np.float64)
+    single = x.ndim == 1
+    h = np.atleast_2d(x)
+    for layer in net.layers:
+        if isinstance(layer, Dense):
+            h = h @ layer.W.T + layer.b
+        elif isinstance(layer, ReLU):
+            h = np.maximum(h, 0.0)
+        elif isinstance(layer, LeakyReLU):
+            h = np.where(h >= 0, h, layer.alpha * h)
+        elif isinstance(layer, Tanh):
+            h = np.tanh(h)
+        elif isinstance(layer, Sigmoid):
+            h = _sigmoid(h)
+    return h[0] if single else h
+
+
+def _sigmoid(x):
+    with np.errstate(over="ignore"):
+        return 1.0 / (1.0 + np.exp(-x))
+
+
+def compose(first: Dense, second: Dense) -> Dense:
+    """The affine map ``second(first(x))`` as one Dense layer, with a rigorous rounding-error bound.
+
+    With ``W = fl(W2 W1)`` and ``b = fl(W2 b1 + b2)`` (inner dimension ``k``) and the layers' own error
+    terms ``(e_w1, e_b1)``, ``(e_w2, e_b2)``, for every ``x`` with ``max|x| <= X``::
+
+        |y_true - (W x + b)| <= [gamma(k) |W2||W1|1 + |W2| e_w1 + e_w2 max(rowsum|W1| + e_w1)] X
+                              + gamma(k+1)(|W2||b1| + |b2|) + |W2| e_b1 + e_w2 max(|b1| + e_b1) + e_b2
+
+    The gamma(k) term is dropped when either matrix is the identity: each entry is then one product.
+    """
+    if first.out_size != second.in_size:
+        raise ModelError(f"cannot compose a layer of {first.out_size} outputs with one of {second.in_size} inputs")
+    k = first.out_size
+    W = second.W @ first.W
+    b = second.W @ first.b + second.b
+    A2 = np.abs(second.W)
+    rows1 = first.row_sums + first.w_err
+    exact_product = _is_identity(first.W) or _is_identity(second.W)  # each entry is a single product
+    w_err = (0.0 if exact_product else gamma(k) * (A2 @ first.abs_W).sum(axis=1)) + A2 @ first.w_err \
+        + second.w_err * rows1.max()
+    b_err = (
+        gamma(k + 1) * (A2 @ np.abs(first.b) + np.abs(second.b))
+        + A2 @ first.b_err
+        + second.w_err * (np.abs(first.b) + first.b_err).max()
+        + second.b_err
+    )
+    w_err = w_err * SLACK + (0.0 if exact_product else (k + 2) * ETA)
+    b_err = b_err * SLACK + (k + 2) * ETA
+    return Dense(W, b, w_err, b_err)
+
+
+def _is_identity(W) -> bool:
+    return W.shape[0] == W.shape[1] and np.array_equal(W, np.eye(W.shape[0]))
+
+
+def simplify(layers) -> tuple:
+    """Fuse every run of consecutive Dense layers into one."""
+    out = []
+    for layer in layers:
+        if isinstance(layer, Dense) and out and isinstance(out[-1], Dense):
+            out[-1] = compose(out[-1], layer)
+        else:
+            out.append(layer)
+    return tuple(out)
+
+
+def describe(net: Network) -> str:
+    """A few lines naming each layer, its shape and the parameter count, for ``nnverify info``."""
+    lines = [f"model: {net.source or '(in memory)'}",
+             f"input: {net.input_name} shape {list(net.input_shape)} ({net.n_inputs} values)"]
+    size = net.n_inputs
+    for i, layer in enumerate(net.layers):
+        if isinstance(layer, Dense):
+            note = "" if layer.weights_exact else "  (fused; rounding error tracked)"
+            lines.append(f"  {i:>3}  Dense      {layer.in_size:>5} -> {layer.out_size:<5} "
+                         f"{layer.W.size + layer.b.size:>8} params{note}")
+            size = layer.out_size
+        else:
+            extra = f"(alpha={layer.alpha})" if isinstance(layer, LeakyReLU) else ""
+            lines.append(f"  {i:>3}  {type(layer).__name__ + extra:<10} {size:>5}")
+    lines.append(f"output: {net.output_name} ({net.n_outputs} values)")
+    lines.append(f"parameters: {net.n_params}")
+    return "\n".join(lines)

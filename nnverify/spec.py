@@ -1,0 +1,268 @@
+"""Properties: an input region (a union of boxes) and an output condition.
+
+Every output condition, however it was written, is turned into one internal form: the **unsafe set**
+as a disjunction of conjunctions of linear constraints on the outputs ``y``::
+
+    unsafe = OR_k { y : A_k y <= b_k }
+
+(the form VNN-LIB files state, and nnenum's ``Specification(mat, rhs)``). The condition *holds* at a
+point iff the point lies in no alternative. Constraints are closed (``<=``): a tie such as
+``y_j == y_i`` for ``y_j > y_i`` counts as a violation, which is the conservative reading for a proof.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import product
+
+import numpy as np
+
+from nnverify.errors import PropertyError
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """An axis-aligned box ``lower <= x <= upper`` (a zero-width side fixes that input)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self):
+        lo, hi = _frozen(self.lower).reshape(-1), _frozen(self.upper).reshape(-1)
+        if lo.shape != hi.shape:
+            raise PropertyError(f"box bounds have {lo.size} lower and {hi.size} upper values")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            bad = int(np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi)))[0])
+            raise PropertyError(f"input {bad}: bounds must be finite numbers, got [{lo[bad]}, {hi[bad]}]")
+        if np.any(lo > hi):
+            bad = int(np.flatnonzero(lo > hi)[0])
+            raise PropertyError(f"input {bad}: lower bound {lo[bad]} is above upper bound {hi[bad]}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+    @property
+    def dim(self) -> int:
+        return self.lower.size
+
+    @property
+    def volume(self) -> float:
+        """Volume over the non-degenerate sides (1.0 for a point)."""
+        w = self.upper - self.lower
+        return float(np.prod(w[w > 0]))
+
+    def to_list(self) -> list:
+        return [[float(a), float(b)] for a, b in zip(self.lower, self.upper)]
+
+
+@dataclass(frozen=True, eq=False)
+class Polytope:
+    """The set ``{y : A y <= b}``; with no rows it is every ``y``."""
+
+    A: np.ndarray
+    b: np.ndarray
+
+    def __post_init__(self):
+        A, b = _frozen(self.A), _frozen(self.b).reshape(-1)
+        if A.ndim != 2 or A.shape[0] != b.size:
+            raise PropertyError(f"constraint matrix {A.shape} does not match {b.size} right-hand sides")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "b", b)
+
+    def contains(self, y) -> np.ndarray:
+        """For a batch ``y`` (n, m): True where every constraint holds."""
+        return np.all(np.atleast_2d(y) @ self.A.T <= self.b, axis=1)
+
+    def to_list(self) -> list:
+        return [{"a": [float(v) for v in row], "b": float(v)} for row, v in zip(self.A, self.b)]
+
+
+def _poly(rows, rhs, m) -> Polytope:
+    return Polytope(np.array(rows, dtype=np.float64).reshape(-1, m), np.array(rhs, dtype=np.float64))
+
+
+def _unit(m, i):
+    e = np.zeros(m)
+    e[i] = 1.0
+    return e
+
+
+def _check_index(i, m, what="output"):
+    if not (isinstance(i, (int, np.integer)) and 0 <= i < m):
+        raise PropertyError(f"{what} index {i} is out of range: the model has {m} outputs (0..{m - 1})")
+    return int(i)
+
+
+# ---- output conditions (what must hold); each gives its unsafe set for a model with m outputs ----
+
+
+@dataclass(frozen=True)
+class Greater:
+    """``y[j] > y[i]``: the paper's decision property (output ``j`` beats output ``i``)."""
+
+    j: int
+    i: int
+
+    def unsafe(self, m):
+        j, i = _check_index(self.j, m), _check_index(self.i, m)
+        return (_poly([_unit(m, j) - _unit(m, i)], [0.0], m),)
+
+
+@dataclass(frozen=True)
+class Argmax:
+    """Output ``j`` is the strict argmax over ``among`` (all outputs when empty)."""
+
+    j: int
+    among: tuple = ()
+
+    def unsafe(self, m):
+        j = _check_index(self.j, m)
+        group = _group(self.among, m, j)
+        return tuple(_poly([_unit(m, j) - _unit(m, i)], [0.0], m) for i in group if i != j)
+
+
+@dataclass(frozen=True)
+class NotArgmax:
+    """Output ``i`` is not the argmax over ``among``: some other output of the group beats it."""
+
+    i: int
+    among: tuple = ()
+
+    def unsafe(self, m):
+        i = _check_index(self.i, m)
+        group = _group(self.among, m, i)
+        return (_poly([_unit(m, j) - _unit(m, i) for j in group if j != i], [0.0] * (len(group) - 1), m),)
+
+
+@dataclass(frozen=True)
+class InRange:
+    """``lo <= y[k] <= hi`` (either end may be None for a one-sided threshold)."""
+
+    k: int
+    lo: float = None
+    hi: float = None
+
+    def unsafe(self, m):
+        k = _check_index(self.k, m)
+        if self.lo is None and self.hi is None:
+            raise PropertyError(f"a range on output {k} needs a min, a max or both")
+        out = []
+        if self.lo is not None:
+            out.append(_poly([_unit(m, k)], [self.lo], m))  # y_k <= lo (closed) violates y_k >= lo
+        if self.hi is not None:
+            out.append(_poly([-_unit(m, k)], [-self.hi], m))
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class Linear:
+    """``a · y > b``."""
+
+    a: tuple
+    b: float = 0.0
+
+    def unsafe(self, m):
+        a = np.asarray(self.a, dtype=np.float64).reshape(-1)
+        if a.size != m:
+            raise PropertyError(f"a linear condition has {a.size} coefficients but the model has {m} outputs")
+        return (_poly([a], [self.b], m),)
+
+
+@dataclass(frozen=True)
+class All:
+    """Every condition holds: the unsafe set is the union of theirs."""
+
+    conditions: tuple
+
+    def unsafe(self, m):
+        return tuple(p for c in self.conditions for p in c.unsafe(m))
+
+
+@dataclass(frozen=True)
+class Any:
+    """At least one condition holds: the unsafe set is the intersection of theirs."""
+
+    conditions: tuple
+
+    def unsafe(self, m):
+        parts = [c.unsafe(m) for c in self.conditions]
+        out = []
+        for combo in product(*parts):
+            out.append(Polytope(np.vstack([p.A for p in combo]), np.concatenate([p.b for p in combo])))
+        return tuple(out)
+
+
+def _group(among, m, member):
+    group = tuple(range(m)) if not among else tuple(_check_index(i, m) for i in among)
+    if member not in group:
+        raise PropertyError(f"output {member} is not in the group {list(group)} it is compared within")
+    if len(group) < 2:
+        raise PropertyError(f"an argmax over {list(group)} needs at least two outputs")
+    return group
+
+
+@dataclass(frozen=True, eq=False)
+class Property:
+    """A named property: over every box of ``domain``, the outputs avoid every set in ``unsafe``."""
+
+    name: str
+    domain: tuple
+    unsafe: tuple
+    description: str = ""
+
+    def __post_init__(self):
+        domain = tuple(self.domain) if not isinstance(self.domain, Box) else (self.domain,)
+        unsafe = tuple(self.unsafe)
+        if not domain:
+            raise PropertyError(f"property {self.name!r} has no input box")
+        if len({b.dim for b in domain}) != 1:
+            raise PropertyError(f"property {self.name!r}: its input boxes have different dimensions")
+        if len({p.A.shape[1] for p in unsafe}) > 1:
+            raise PropertyError(f"property {self.name!r}: its output constraints have different widths")
+        object.__setattr__(self, "domain", domain)
+        object.__setattr__(self, "unsafe", unsafe)
+
+    @classmethod
+    def of(cls, name, domain, condition, n_outputs, description=""):
+        """Build a property from a condition (``Greater(2, 0)``, ``NotArgmax(1)`` …)."""
+        return cls(name, domain if not isinstance(domain, Box) else (domain,), condition.unsafe(n_outputs), description)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.domain[0].dim
+
+    @property
+    def n_outputs(self):
+        return self.unsafe[0].A.shape[1] if self.unsafe else None
+
+    def violates(self, y) -> np.ndarray:
+        """For a batch of outputs (n, m): True where the output lies in the unsafe set."""
+        y = np.atleast_2d(y)
+        hit = np.zeros(y.shape[0], dtype=bool)
+        for p in self.unsafe:
+            hit |= p.contains(y)
+        return hit
+
+    def check_model(self, net) -> None:
+        """Raise a PropertyError when the property does not fit ``net``'s input and output sizes."""
+        if self.n_inputs != net.n_inputs:
+            raise PropertyError(
+                f"property {self.name!r} bounds {self.n_inputs} inputs but the model takes {net.n_inputs}"
+            )
+        if self.n_outputs is not None and self.n_outputs != net.n_outputs:
+            raise PropertyError(
+                f"property {self.name!r} constrains {self.n_outputs} outputs but the model has {net.n_outputs}"
+            )
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "domain": [b.to_list() for b in self.domain],
+            "unsafe": [p.to_list() for p in self.unsafe],
+        }

@@ -1,0 +1,96 @@
+"""Split heuristics: which input dimension to bisect, for each box of a batch.
+
+* ``widest``: the longest side, normalised by the domain's side (ties to the lowest index).
+* ``smear`` (ReluVal, Wang et al. 2018): for the margin row that blocks the proof, an interval of its
+  gradient with respect to the inputs over the box is propagated backwards through the ReLU masks the
+  forward bounds found (derivative ``[1,1]`` for active, ``[0,0]`` for inactive, ``[0,1]`` for unstable
+  units); the smear of input ``i`` is ``max|grad_i| * width_i``, the most the margin can move along it.
+
+  With the linear method the bound already knows the margin's sensitivity: the smear of input ``i``
+  is ``|coef_i| * width_i``, the part of the lower bound that input's width costs.
+
+A heuristic is ``f(layers, lower, upper, scale, margin_lower, info, groups) -> dims``, where ``info`` is
+what the bound method kept (``pre``: the bounds entering each layer; ``coef``: the linear method's
+input coefficients of the margin rows) and ``groups`` lists the margin rows of each unsafe
+alternative. Heuristics steer the search only; they never affect soundness.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnverify.interval import interval_bounds
+from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
+
+
+def split_widest(layers, lower, upper, scale, margin_lower, info, groups):
+    return np.argmax((upper - lower) / scale, axis=1)
+
+
+def blocking_rows(margin_lower, groups):
+    """Per box, the margin row closest to proving the alternative that is furthest from proved."""
+    n = margin_lower.shape[0]
+    worst = np.full(n, np.inf)
+    row = np.zeros(n, dtype=np.int64)
+    for idx in groups:
+        if idx.size == 0:
+            continue
+        local = margin_lower[:, idx]
+        best = local.argmax(axis=1)
+        value = local[np.arange(n), best]
+        take = value < worst
+        worst = np.where(take, value, worst)
+        row = np.where(take, idx[best], row)
+    return row
+
+
+def _derivative(layer, lo, hi):
+    """Interval of the activation's derivative over [lo, hi] (not rounded: heuristics only)."""
+    if isinstance(layer, LeakyReLU):
+        a = layer.alpha
+        return np.where(lo > 0, 1.0, min(a, 1.0)), np.where(hi > 0, max(1.0, a), a)
+    if isinstance(layer, (Tanh, Sigmoid)):
+        f = (lambda z: 1 - np.tanh(z) ** 2) if isinstance(layer, Tanh) else (lambda z: _sigmoid(z) * (1 - _sigmoid(z)))
+        near = np.clip(0.0, lo, hi)
+        far = np.where(np.abs(lo) > np.abs(hi), lo, hi)
+        return f(far), f(near)
+    raise TypeError(layer)
+
+
+def split_smear(layers, lower, upper, scale, margin_lower, info, groups):
+    n = lower.shape[0]
+    rows = blocking_rows(margin_lower, groups)
+    if info is not None and "coef" in info:
+        smear = np.abs(info["coef"][np.arange(n), :, rows]) * (upper - lower)
+    else:
+        smear = _gradient_smear(layers, lower, upper, rows, info)
+    dims = np.argmax(smear, axis=1)
+    flat = smear[np.arange(n), dims] <= 0
+    if np.any(flat):
+        dims[flat] = split_widest(layers, lower[flat], upper[flat], scale, None, None, groups)
+    return dims
+
+
+def _gradient_smear(layers, lower, upper, rows, info):
+    seen = info["pre"] if info is not None else interval_bounds(layers, lower, upper, keep=True)[2]["pre"]
+    g_lo = g_hi = layers[-1].W[rows]  # (n, k): the exact gradient of the chosen margin row
+    for layer, (lo, hi) in zip(reversed(layers[:-1]), reversed(seen[:-1])):
+        if isinstance(layer, Dense):
+            c, r = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2
+            gc, gr = c @ layer.W, r @ layer.abs_W
+            g_lo, g_hi = gc - gr, gc + gr
+        elif isinstance(layer, ReLU):  # derivative 1 (active), 0 (inactive) or [0, 1] (unstable)
+            on, off = lo > 0, hi <= 0
+            g_lo = np.where(on, g_lo, np.where(off, 0.0, np.minimum(g_lo, 0.0)))
+            g_hi = np.where(on, g_hi, np.where(off, 0.0, np.maximum(g_hi, 0.0)))
+        else:
+            d_lo, d_hi = _derivative(layer, lo, hi)
+            cands = (g_lo * d_lo, g_lo * d_hi, g_hi * d_lo, g_hi * d_hi)
+            g_lo, g_hi = np.minimum.reduce(cands), np.maximum.reduce(cands)
+    return np.maximum(np.abs(g_lo), np.abs(g_hi)) * (upper - lower)
+
+
+SPLITS = {
+    "widest": split_widest,
+    "smear": split_smear,
+}
