@@ -19,6 +19,7 @@ from nnverify.check import check as run_check
 from nnverify.engine import VerifyOptions
 from nnverify.errors import NNVerifyError
 from nnverify.network import describe
+from nnverify.split import SPLITS
 
 COLUMNS = ("property", "status", "violation rate [lower, upper]", "estimate", "boxes", "seconds")
 
@@ -91,7 +92,7 @@ def main():
 @click.option("--method", default=VerifyOptions.method, show_default=True,
               type=click.Choice(sorted(METHODS)), help="bound method")
 @click.option("--split", default=VerifyOptions.split, show_default=True,
-              type=click.Choice(["smear", "widest"]), help="split heuristic")
+              type=click.Choice(sorted(SPLITS)), help="split heuristic")
 @click.option("--timeout", type=float, default=VerifyOptions.timeout, show_default=True,
               help="seconds per property")
 @click.option("--max-depth", type=int, default=VerifyOptions.max_depth, show_default=True,
@@ -158,9 +159,12 @@ def _summary(report):
     if report.interrupted:
         line += " (interrupted: the last result is partial, later properties were not checked)"
     click.echo(line)
-    if gaps:
-        click.echo("the violation-rate bounds of " + ", ".join(r.name for r in gaps) +
-                   " leave a gap (budget reached); 'estimate' is statistical, from uniform samples")
+    why = {"precision": "--precision reached", "timeout": "--timeout reached", "max_boxes": "--max-boxes reached",
+           "max_depth": "--max-depth reached", "interrupted": "interrupted", "decided": "--decide: status known"}
+    for r in gaps:
+        click.echo(f"note: {r.name}: the rate is bounded in [{r.violation_rate.lower:.4g}, "
+                   f"{r.violation_rate.upper:.4g}] ({why.get(r.stop_reason, r.stop_reason)}); "
+                   "its 'estimate' is statistical, from uniform samples of the undecided part")
 
 
 @main.command()

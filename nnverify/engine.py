@@ -30,7 +30,7 @@ from nnverify.load import load_model
 from nnverify.network import forward
 from nnverify.result import Counterexample, Result, Status, ViolationRate
 from nnverify.spec import Property
-from nnverify.split import SPLITS
+from nnverify.split import SPLITS, target_rows
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class VerifyOptions:
     """The long tail of options of :func:`verify`; every field has a working default."""
 
     method: str = "linear"  #: bound method, a key of nnverify.bounds.METHODS
-    split: str = "smear"  #: split heuristic, a key of nnverify.split.SPLITS
+    split: str = "smear"  #: split heuristic, a key of nnverify.split.SPLITS (smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown
     max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
@@ -48,6 +48,7 @@ class VerifyOptions:
     samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
     seed: int = 0  #: seed of the sampling
     max_frontier: int = 1 << 20  #: above this many waiting boxes the search goes depth first
+    keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
 
     def check(self) -> "VerifyOptions":
         get_method(self.method)
@@ -102,6 +103,12 @@ def _select(info, mask):
     return out
 
 
+def _stack(chunks, dim):
+    if not chunks:
+        return np.empty((0, dim)), np.empty((0, dim))
+    return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
+
+
 def _volumes(lower, upper, dims):
     return np.prod((upper - lower)[:, dims], axis=1)
 
@@ -139,6 +146,7 @@ class _Search:
         self.safe_volume = 0.0
         self.violated_volume = 0.0
         self.leaves = []  # unknown boxes that cannot be split further
+        self.kept = {"safe": [], "violated": []}
         self.boxes = 0
         self.cex = None
         self.start = time.perf_counter()
@@ -161,6 +169,13 @@ class _Search:
         if ok.size:
             i = hit[ok[0]]
             self.cex = Counterexample(x[i].copy(), y[i].copy())
+
+    def alternative_hit(self, y):
+        """Per output row of ``y``: the first unsafe alternative it lies in, or -1."""
+        hit = np.full(y.shape[0], -1)
+        for k, p in reversed(list(enumerate(self.prop.unsafe))):
+            hit[p.contains(y)] = k
+        return hit
 
     def sample_boxes(self, lower, upper, per_box):
         pts = [0.5 * (lower + upper)]
@@ -213,6 +228,8 @@ class _Search:
         self.boxes += lower.shape[0]
         if spec.trivial is not None:
             total = float(_volumes(lower, upper, self.dims).sum())
+            if opts.keep_boxes:
+                self.kept[spec.trivial].append((lower, upper))
             if spec.trivial == "safe":
                 self.safe_volume += total
             else:
@@ -225,13 +242,16 @@ class _Search:
         if self.cex is None and violated.any():
             self.confirm(0.5 * (lower[violated][:1] + upper[violated][:1]))
         u_lo, u_hi, u_depth = lower[unknown], upper[unknown], depth[unknown]
-        if self.cex is None and u_lo.shape[0]:
-            self.confirm(self.sample_boxes(u_lo, u_hi, 1))
         children = None
         if u_lo.shape[0]:
+            centres = 0.5 * (u_lo + u_hi)
+            hit = self.alternative_hit(forward(self.net, centres))
+            if self.cex is None:
+                self.confirm(np.concatenate([centres[hit >= 0], self.sample_boxes(u_lo, u_hi, 1)[len(centres):]]))
             if not unknown.all():
                 info = _select(info, unknown)
-            dims = self.split(spec.layers, u_lo, u_hi, self.scale, m_lo[unknown], info, spec.groups)
+            rows = target_rows(m_lo[unknown], m_hi[unknown], spec.groups, hit)
+            dims = self.split(spec.layers, u_lo, u_hi, self.scale, rows, info)
             rows = np.arange(u_lo.shape[0])
             mid = 0.5 * (u_lo[rows, dims] + u_hi[rows, dims])
             can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
@@ -245,6 +265,9 @@ class _Search:
                 children = (np.concatenate([u_lo[can], right_lo]), np.concatenate([left_hi, u_hi[can]]),
                             np.concatenate([u_depth[can] + 1, u_depth[can] + 1]))
         # commit
+        if opts.keep_boxes:
+            self.kept["safe"].append((lower[safe], upper[safe]))
+            self.kept["violated"].append((lower[violated], upper[violated]))
         if children is not None:
             self.frontier.push(*children)
         self.safe_volume += float(_volumes(lower[safe], upper[safe], self.dims).sum())
@@ -282,8 +305,12 @@ class _Search:
                              (max(ci[0], lower), min(ci[1], upper)))
         volumes = {"domain": dom, "safe": self.safe_volume, "violated": self.violated_volume,
                    "unknown": unknown_volume, "unknown_boxes": int(n_unknown)}
+        regions = None
+        if self.opts.keep_boxes:
+            regions = {k: _stack(v, self.net.n_inputs) for k, v in self.kept.items()}
+            regions["unknown"] = (u_lo, u_hi)
         return Result(self.prop, status, rate, self.cex, self.boxes, self.elapsed(), reason, volumes,
-                      self.opts.method, self.opts.split)
+                      self.opts.method, self.opts.split, regions)
 
     def _estimate(self, u_lo, u_hi, u_vol, lower, gap):
         """Uniform samples over the unknown boxes: lower + gap * (Wilson 95% interval of the hit rate)."""

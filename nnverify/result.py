@@ -58,6 +58,7 @@ class Result:
     volumes: dict  # domain, safe, violated, unknown
     method: str = "linear"
     split: str = ""
+    regions: dict | None = None  # with keep_boxes: {"safe"|"violated"|"unknown": (lower, upper)}
 
     @property
     def name(self) -> str:

@@ -6,13 +6,16 @@
   forward bounds found (derivative ``[1,1]`` for active, ``[0,0]`` for inactive, ``[0,1]`` for unstable
   units); the smear of input ``i`` is ``max|grad_i| * width_i``, the most the margin can move along it.
 
-  With the linear method the bound already knows the margin's sensitivity: the smear of input ``i``
-  is ``|coef_i| * width_i``, the part of the lower bound that input's width costs.
+  The masks come from the bound method's own pre-activation bounds (tighter with ``linear``).
+* ``coef``: with the linear method, ``|coef_i| * width_i``, the part of the margin's lower bound that
+  input ``i``'s width costs. It is blind to inputs that act only through unstable ReLUs.
 
-A heuristic is ``f(layers, lower, upper, scale, margin_lower, info, groups) -> dims``, where ``info`` is
-what the bound method kept (``pre``: the bounds entering each layer; ``coef``: the linear method's
-input coefficients of the margin rows) and ``groups`` lists the margin rows of each unsafe
-alternative. Heuristics steer the search only; they never affect soundness.
+Each box has a *target row* (:func:`target_rows`): for a box whose centre is safe, the margin row
+closest to a proof of safety within the unsafe alternative furthest from it; for a box whose centre
+violates alternative ``k``, the row of ``k`` furthest from a proof of violation. A heuristic is
+``f(layers, lower, upper, scale, rows, info) -> dims``, where ``info`` is what the bound method kept
+(``pre``: the bounds entering each layer; ``coef``: the linear method's input coefficients of the
+margin rows). Heuristics steer the search only; they never affect soundness.
 """
 
 from __future__ import annotations
@@ -23,12 +26,13 @@ from nnverify.interval import interval_bounds
 from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
 
 
-def split_widest(layers, lower, upper, scale, margin_lower, info, groups):
+def split_widest(layers, lower, upper, scale, rows, info):
     return np.argmax((upper - lower) / scale, axis=1)
 
 
-def blocking_rows(margin_lower, groups):
-    """Per box, the margin row closest to proving the alternative that is furthest from proved."""
+def target_rows(margin_lower, margin_upper, groups, hit):
+    """Per box, the margin row to split for (see the module docstring); ``hit`` is the alternative
+    the box's centre violates, or -1."""
     n = margin_lower.shape[0]
     worst = np.full(n, np.inf)
     row = np.zeros(n, dtype=np.int64)
@@ -41,6 +45,10 @@ def blocking_rows(margin_lower, groups):
         take = value < worst
         worst = np.where(take, value, worst)
         row = np.where(take, idx[best], row)
+    for k, idx in enumerate(groups):
+        mine = hit == k
+        if idx.size and mine.any():
+            row[mine] = idx[margin_upper[mine][:, idx].argmax(axis=1)]
     return row
 
 
@@ -57,17 +65,23 @@ def _derivative(layer, lo, hi):
     raise TypeError(layer)
 
 
-def split_smear(layers, lower, upper, scale, margin_lower, info, groups):
+def split_smear(layers, lower, upper, scale, rows, info):
+    return _pick(_gradient_smear(layers, lower, upper, rows, info), lower, upper, scale)
+
+
+def split_coef(layers, lower, upper, scale, rows, info):
+    if info is None or "coef" not in info:
+        return split_smear(layers, lower, upper, scale, rows, info)
+    smear = np.abs(info["coef"][np.arange(lower.shape[0]), :, rows]) * (upper - lower)
+    return _pick(smear, lower, upper, scale)
+
+
+def _pick(smear, lower, upper, scale):
     n = lower.shape[0]
-    rows = blocking_rows(margin_lower, groups)
-    if info is not None and "coef" in info:
-        smear = np.abs(info["coef"][np.arange(n), :, rows]) * (upper - lower)
-    else:
-        smear = _gradient_smear(layers, lower, upper, rows, info)
     dims = np.argmax(smear, axis=1)
     flat = smear[np.arange(n), dims] <= 0
     if np.any(flat):
-        dims[flat] = split_widest(layers, lower[flat], upper[flat], scale, None, None, groups)
+        dims[flat] = split_widest(None, lower[flat], upper[flat], scale, None, None)
     return dims
 
 
@@ -93,4 +107,5 @@ def _gradient_smear(layers, lower, upper, rows, info):
 SPLITS = {
     "widest": split_widest,
     "smear": split_smear,
+    "coef": split_coef,
 }

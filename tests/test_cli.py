@@ -1,0 +1,126 @@
+"""The command line, through click's CliRunner: output, JSON report, exit codes, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from onnx import helper
+
+from conftest import DATA, onnx_model
+from nnverify.cli.main import main
+
+PROPS = """
+properties:
+  - name: holds
+    inputs: [[1, 2], [0, 0.5]]
+    output: {greater: {output: 0, than: 1}}
+  - name: fails_on_half
+    inputs: [[0, 1], [0, 1]]
+    output: {greater: {output: 0, than: 1}}
+"""
+
+
+@pytest.fixture
+def files(tmp_path):
+    W = np.eye(2, dtype=np.float32)
+    model = onnx_model(tmp_path / "id.onnx", [helper.make_node("MatMul", ["x", "W"], ["y"])], {"W": W}, [1, 2])
+    props = tmp_path / "props.yaml"
+    props.write_text(PROPS)
+    return tmp_path, str(model), str(props)
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_check_table_and_exit_code(files):
+    _, model, props = files
+    r = run("check", model, props, "--precision", "0.02", "--timeout", "20")
+    assert r.exit_code == 1, r.output
+    lines = r.output.splitlines()
+    assert lines[0].split()[:2] == ["property", "status"]
+    assert lines[1].split()[:3] == ["holds", "verified", "[0,"]
+    assert lines[2].split()[:2] == ["fails_on_half", "violated"]
+    assert "counterexample for fails_on_half: input [" in r.output
+    assert "2 properties: 1 verified, 1 violated, 0 unknown" in r.output
+
+
+def test_json_report(files):
+    tmp, model, props = files
+    out = tmp / "report.json"
+    r = run("check", model, props, "--decide", "--json", out, "--quiet")
+    assert r.exit_code == 1 and r.output == ""
+    rep = json.loads(out.read_text())
+    assert rep["method"] == "linear" and rep["options"]["decide"] is True
+    a, b = rep["results"]
+    assert a["status"] == "verified" and a["counterexample"] is None
+    assert a["violation_rate"]["lower"] == 0 and a["violation_rate"]["upper"] == 0
+    assert a["property"]["domain"] == [[[1.0, 2.0], [0.0, 0.5]]]
+    assert a["property"]["unsafe"] == [[{"a": [1.0, -1.0], "b": 0.0}]]  # y0 - y1 <= 0 violates y0 > y1
+    assert b["status"] == "violated"
+    x, y = b["counterexample"]["input"], b["counterexample"]["output"]
+    assert x[0] <= x[1] and np.allclose(x, y)
+    assert set(b["violation_rate"]) >= {"lower", "upper", "estimate", "ci95"}
+
+
+def test_all_verified_exits_0_and_unknown_exits_3():
+    r = run("check", DATA / "test_small.onnx", DATA / "test_small.vnnlib")
+    assert r.exit_code == 0, r.output
+    r = run("check", DATA / "test_unsat.onnx", DATA / "test_prop.vnnlib", "--method", "interval", "--max-boxes", "5")
+    assert r.exit_code == 3, r.output
+    assert "unknown" in r.output and "--max-boxes reached" in r.output
+
+
+def test_info():
+    r = run("info", DATA / "test_sat.onnx")
+    assert r.exit_code == 0 and "parameters: 13305" in r.output and "input: input shape [1, 1, 1, 5]" in r.output
+
+
+def bad_cases(tmp):
+    model = str(DATA / "test_small.onnx")
+    notonnx = tmp / "x.onnx"
+    notonnx.write_text("garbage")
+    soft = onnx_model(tmp / "soft.onnx", [helper.make_node("Softmax", ["x"], ["y"])], {}, [1, 1])
+    cases = {
+        "missing model": (tmp / "none.onnx", DATA / "test_small.vnnlib", "no such file"),
+        "not onnx": (notonnx, DATA / "test_small.vnnlib", "not a readable ONNX model"),
+        "unsupported op": (soft, DATA / "test_small.vnnlib", "unsupported operator Softmax"),
+        "dimension mismatch": (model, DATA / "test_prop.vnnlib", "declares 5 inputs but the model takes 1"),
+        "missing props": (model, tmp / "none.yaml", "no such file"),
+        "wrong suffix": (model, DATA / "ground_truth.csv", "expected a .yaml, .yml or .vnnlib"),
+    }
+    yaml_cases = {
+        "lo > hi": ("[{name: a, inputs: [[1, 0]], output: {range: {output: 0, max: 1}}}]", "above upper bound"),
+        "nan bound": ("[{name: a, inputs: [[0, .nan]], output: {range: {output: 0, max: 1}}}]", "finite"),
+        "inf bound": ("[{name: a, inputs: [[0, .inf]], output: {range: {output: 0, max: 1}}}]", "finite"),
+        "output index": ("[{name: a, inputs: [[0, 1]], output: {range: {output: 3, max: 1}}}]", "out of range"),
+        "empty list": ("properties: []", "no properties"),
+        "malformed yaml": ("properties: [{name: a", "not valid YAML"),
+        "unknown key": ("[{name: a, inputs: [[0, 1]], outptu: {argmax: 0}}]", "did you mean 'output'"),
+    }
+    for name, (text, msg) in yaml_cases.items():
+        path = tmp / f"{name.replace(' ', '_').replace('>', 'gt')}.yaml"
+        path.write_text(text)
+        cases[name] = (model, path, msg)
+    bad_vnn = tmp / "bad.vnnlib"
+    bad_vnn.write_text("(declare-const X_0 Real)\n(assert (<= X_0 1)")
+    cases["malformed vnnlib"] = (model, bad_vnn, "unbalanced")
+    return cases
+
+
+def test_bad_input_gives_one_line_and_exit_2(tmp_path):
+    for name, (model, props, message) in bad_cases(tmp_path).items():
+        r = run("check", model, props)
+        assert r.exit_code == 2, (name, r.output)
+        assert message in r.output, (name, r.output)
+        assert "Traceback" not in r.output, name
+        assert len(r.output.strip().splitlines()) == 1, (name, r.output)
+        assert r.output.startswith("error: ")
+
+
+def test_bad_options_exit_2(files):
+    _, model, props = files
+    assert run("check", model, props, "--timeout", "-1").exit_code == 2
+    assert run("check", model, props, "--method", "nope").exit_code == 2
+    assert run("check", model, props, "--precision", "2").exit_code == 2
