@@ -132,6 +132,10 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     except NNVerifyError as e:
         progress.clear()
         _fail(str(e))
+    except KeyboardInterrupt:  # outside the search itself (which stops cleanly): nothing sound to show
+        progress.clear()
+        click.echo("interrupted", err=True)
+        sys.exit(130)
     progress.clear()
     report = type(report)(str(model), str(props), report.options, report.results, report.interrupted)
     if not quiet:

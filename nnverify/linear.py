@@ -30,51 +30,53 @@ from nnverify.network import Dense, ReLU
 
 
 class _State:
-    """Linear bounds of one layer's units for a batch of boxes."""
+    """Linear bounds of one layer's units for a batch of boxes.
 
-    def __init__(self, Ll, Lu, el, eu, lo, hi):
-        self.Ll, self.Lu, self.el, self.eu, self.lo, self.hi = Ll, Lu, el, eu, lo, hi
+    ``Al``/``Au`` (n, units) bound the sums of absolute coefficients of ``Ll``/``Lu`` (constant row
+    included); they size the rounding-error terms without another pass over the coefficients.
+    """
+
+    def __init__(self, Ll, Lu, el, eu, lo, hi, Al, Au):
+        self.Ll, self.Lu, self.el, self.eu, self.lo, self.hi, self.Al, self.Au = Ll, Lu, el, eu, lo, hi, Al, Au
 
 
-def _abs_sum(F):
-    """Sum of |coefficients| over the input rows and the constant: (n, units)."""
-    return np.abs(F).sum(axis=1)
-
-
-def _concretize(F, c, r, xa, lower: bool):
-    """Min (or max) of ``F·[x; 1]`` over the box ``c +- r``, rounded outward."""
+def _concretize(F, A, c, r, xa, lower: bool):
+    """Min (or max) of ``F·[x; 1]`` over the box ``c +- r``, rounded outward (``A`` >= sum |F|)."""
     coef = F[:, :-1, :]
     val = np.einsum("ndm,nd->nm", coef, c) + F[:, -1, :]
     rad = np.einsum("ndm,nd->nm", np.abs(coef), r)
     d = c.shape[1]
-    err = (2 * gamma(d + 2) + 10 * U) * _abs_sum(F) * xa * SLACK + (2 * d + 4) * ETA
+    # rounding of the box's c and r (2u), of both sums (gamma), and of the three final operations
+    err = (2 * gamma(d + 2) + 12 * U) * A * xa * SLACK + (2 * d + 4) * ETA
     return val - rad - err if lower else val + rad + err
 
 
 def _lin_dense(layer: Dense, s: _State, box):
+    """``W+ Ll + W- Lu = W Lc - |W| Ld`` with ``Lc, Ld = (Lu +- Ll) / 2``: two products, not four."""
     c, r, xa = box
     n, d1, k = s.Ll.shape
     m = layer.out_size
-    Wp, Wn = np.maximum(layer.W, 0.0), np.minimum(layer.W, 0.0)
-    both = np.concatenate([s.Ll, s.Lu]).reshape(-1, k) @ np.concatenate([Wp, Wn]).T  # (2 n d1, 2m)
-    both = both.reshape(2, n, d1, 2 * m)
-    Ll = both[0, :, :, :m] + both[1, :, :, m:]
-    Lu = both[1, :, :, :m] + both[0, :, :, m:]
+    Lc = (0.5 * (s.Lu + s.Ll)).reshape(-1, k) @ layer.W.T
+    Ld = (0.5 * (s.Lu - s.Ll)).reshape(-1, k) @ layer.abs_W.T
+    Ll = (Lc - Ld).reshape(n, d1, m)
+    Lu = (Lc + Ld).reshape(n, d1, m)
     Ll[:, -1, :] += layer.b
     Lu[:, -1, :] += layer.b
-    # rounding of the new coefficients, as a bound on the function values over the box
+    # rounding of the new coefficients (halves, products, sums, bias), as a bound on the function
+    # values over the box: at most g * (|W| (Al + Au) + |b|) * max(max|x|, 1)
     g = 2 * gamma(2 * k + 2) + 10 * U
-    spread = (_abs_sum(s.Ll) + _abs_sum(s.Lu)) @ layer.abs_W.T + np.abs(layer.b)
+    grow = 1 + gamma(2 * k + 2)
+    spread = ((s.Al + s.Au) @ layer.abs_W.T + np.abs(layer.b)) * grow
     zmax = np.maximum(np.abs(s.lo), np.abs(s.hi)).max(axis=1, keepdims=True)
     own = layer.w_err * zmax + layer.b_err  # the layer's own (fusion) error terms
     extra = (g * spread * xa + own) * SLACK + (2 * k + 4) * ETA
-    grow = 1 + gamma(2 * k + 2)
+    Wp, Wn = np.maximum(layer.W, 0.0), np.minimum(layer.W, 0.0)
     el = (s.el @ Wp.T - s.eu @ Wn.T) * grow + extra
     eu = (s.eu @ Wp.T - s.el @ Wn.T) * grow + extra
-    lo = _concretize(Ll, c, r, xa, True) - el
-    hi = _concretize(Lu, c, r, xa, False) + eu
+    lo = _concretize(Ll, spread, c, r, xa, True) - el * SLACK  # SLACK (> 1 + 4u) covers this rounding
+    hi = _concretize(Lu, spread, c, r, xa, False) + eu * SLACK
     ibp_lo, ibp_hi = _ibp_dense(layer, s.lo, s.hi)
-    return _State(Ll, Lu, el, eu, np.maximum(lo, ibp_lo), np.minimum(hi, ibp_hi))
+    return _State(Ll, Lu, el, eu, np.maximum(lo, ibp_lo), np.minimum(hi, ibp_hi), spread, spread)
 
 
 def _lin_relu(layer: ReLU, s: _State, box):
@@ -84,15 +86,17 @@ def _lin_relu(layer: ReLU, s: _State, box):
     mid = ~(on | off)
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = np.where(mid, hi / (hi - lo), 0.0) * (1 + 4 * U)  # >= u / (u - l): a valid upper line
-    up_scale = np.where(on, 1.0, slope)[:, None, :]
-    Lu = s.Lu * up_scale
-    Lu[:, -1, :] -= np.where(mid, slope * lo, 0.0)
+    up_scale = np.where(on, 1.0, slope)
+    Lu = s.Lu * up_scale[:, None, :]
+    shift = np.where(mid, slope * lo, 0.0)
+    Lu[:, -1, :] -= shift
     keep_lower = on | (mid & (hi > -lo))
     Ll = s.Ll * keep_lower[:, None, :]
-    round_err = np.where(mid, 3 * U * (slope * _abs_sum(s.Lu) + slope * np.abs(lo)) * xa * SLACK + ETA, 0.0)
+    Au = (s.Au * up_scale + np.abs(shift)) * (1 + 4 * U)
+    round_err = np.where(mid, 3 * U * Au * xa * SLACK + ETA, 0.0)
     eu = np.where(on, s.eu, slope * s.eu * (1 + 2 * U) + round_err)
     el = np.where(keep_lower, s.el, 0.0)
-    return _State(Ll, Lu, el, eu, np.maximum(lo, 0.0), np.maximum(hi, 0.0))
+    return _State(Ll, Lu, el, eu, np.maximum(lo, 0.0), np.maximum(hi, 0.0), np.where(keep_lower, s.Al, 0.0), Au)
 
 
 def _lin_constant(layer, s: _State, box):
@@ -103,7 +107,7 @@ def _lin_constant(layer, s: _State, box):
     Lu = np.zeros((n, d1, m))
     Ll[:, -1, :], Lu[:, -1, :] = lo, hi
     zeros = np.zeros((n, m))
-    return _State(Ll, Lu, zeros, zeros, lo, hi)
+    return _State(Ll, Lu, zeros, zeros, lo, hi, np.abs(lo), np.abs(hi))
 
 
 LINEAR = {Dense: _lin_dense, ReLU: _lin_relu}
@@ -122,7 +126,8 @@ def linear_bounds(layers, lower, upper, keep: bool = False):
     eye = np.zeros((n, d + 1, d))
     eye[:, np.arange(d), np.arange(d)] = 1.0
     zeros = np.zeros((n, d))
-    s = _State(eye, eye.copy(), zeros, zeros, lower, upper)
+    ones = np.ones((n, d))
+    s = _State(eye, eye.copy(), zeros, zeros, lower, upper, ones, ones)
     box = (c, r, xa)
     pre = []
     for layer in layers:
