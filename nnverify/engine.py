@@ -247,11 +247,12 @@ class _Search:
             centres = 0.5 * (u_lo + u_hi)
             hit = self.alternative_hit(forward(self.net, centres))
             if self.cex is None:
-                self.confirm(np.concatenate([centres[hit >= 0], self.sample_boxes(u_lo, u_hi, 1)[len(centres):]]))
+                randoms = u_lo + self.rng.random(u_lo.shape) * (u_hi - u_lo)
+                self.confirm(np.concatenate([centres[hit >= 0], randoms]))
             if not unknown.all():
                 info = _select(info, unknown)
-            rows = target_rows(m_lo[unknown], m_hi[unknown], spec.groups, hit)
-            dims = self.split(spec.layers, u_lo, u_hi, self.scale, rows, info)
+            targets = target_rows(m_lo[unknown], m_hi[unknown], spec.groups, hit)
+            dims = self.split(spec.layers, u_lo, u_hi, self.scale, targets, info)
             rows = np.arange(u_lo.shape[0])
             mid = 0.5 * (u_lo[rows, dims] + u_hi[rows, dims])
             can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
