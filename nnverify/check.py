@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from nnverify.engine import VerifyOptions, verify
 from nnverify.load import load_model

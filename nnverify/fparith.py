@@ -46,10 +46,3 @@ def widen(lower, upper, rel: float):
     lower = down(lower - (np.abs(lower) * rel + TINY))
     upper = up(upper + (np.abs(upper) * rel + TINY))
     return lower, upper
-
-
-def centre_radius(lower, upper):
-    """Centre and radius with ``[c - r, c + r]`` containing ``[lower, upper]`` exactly."""
-    c = 0.5 * (lower + upper)
-    r = up(np.maximum(upper - c, c - lower))
-    return c, r

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nnverify.errors import ModelError
-from nnverify.fparith import ETA, SLACK, U, gamma
+from nnverify.fparith import ETA, SLACK, gamma
 
 
 @dataclass(frozen=True, eq=False)

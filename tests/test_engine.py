@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import ACASXU, DATA, random_net, uniform
-from nnverify import Box, Property, Status, VerifyOptions, load_model, load_properties, verify
-from nnverify.network import Dense, Network, ReLU
+from nnverify import Box, Property, Status, load_model, load_properties, verify
+from nnverify.network import Dense, Network
 from nnverify.spec import Greater, InRange, NotArgmax
 from nnverify.vnnlib import read_vnnlib
 
