@@ -275,10 +275,7 @@ class _Search:
         self.violated_volume += float(_volumes(lower[violated], upper[violated], self.dims).sum())
 
     def finish(self, reason) -> Result:
-        lo_f, hi_f = self.frontier.arrays()
-        parts = [(lo_f, hi_f)] + self.leaves
-        u_lo = np.concatenate([p[0] for p in parts])
-        u_hi = np.concatenate([p[1] for p in parts])
+        u_lo, u_hi = _stack([self.frontier.arrays()] + self.leaves, self.net.n_inputs)
         u_vol = _volumes(u_lo, u_hi, self.dims)
         unknown_volume = float(u_vol.sum())
         n_unknown = u_lo.shape[0]
