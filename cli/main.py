@@ -105,13 +105,15 @@ def main():
 @click.option("--complete", is_flag=True,
               help="decide boxes left at --max-depth exactly with a MILP (ReLU networks; HiGHS via cvxpy)")
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the sampling")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="processes that bound each batch  [default: every core on Linux, else 1]")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write a JSON report here")
 @click.option("--vnncomp-result", "vnncomp_path", type=click.Path(dir_okay=False),
               help="write a VNN-COMP result file (unsat, sat with the counterexample, unknown, timeout); "
                    "implies --decide")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors (use the exit code or --json)")
-def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, seed, json_path,
-          vnncomp_path, quiet):
+def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, seed, jobs,
+          json_path, vnncomp_path, quiet):
     """Check every property of PROPS (.yaml, .yml or .vnnlib) on MODEL (.onnx).
 
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
@@ -120,7 +122,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     try:
         opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
                              max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
-                             complete=complete, seed=seed).check()
+                             complete=complete, seed=seed, jobs=jobs).check()
         net = nnverify.load_model(model)
         properties = nnverify.load_properties(props, net)
     except NNVerifyError as e:

@@ -1,7 +1,8 @@
 """Bound methods chosen by name, and the property margin folded into the last layer.
 
 ``bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
-``(layers, lower, upper, keep=False, upper_needed=True) -> (lower, upper[, info])`` on batches; :data:`METHODS`
+``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> (lower, upper[, info])`` on
+batches (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.prior`); :data:`METHODS`
 maps names to them, so adding a method means adding an entry here, not editing the layers. With
 ``upper_needed=False`` a method may return looser (still sound) upper bounds to save work.
 

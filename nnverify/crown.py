@@ -1,24 +1,35 @@
-"""Backward linear bounds on the outputs (CROWN / DeepPoly back-substitution), sound under rounding.
+"""Backward linear bounds (CROWN / DeepPoly back-substitution), sound under rounding.
 
-The intermediate pre-activation bounds come from the forward ``linear`` method; then, for the last
-layer's outputs only (the property margins, once they are folded into the last layer), a linear lower
-bound is built backwards from the output to the input::
+A linear lower bound of a row ``a · v_L`` of some layer's output is built backwards to the input::
 
-    y_i  >=  Lam_k · v_k + c_k      for every x in the box,   v_k the output of layer k
+    a · v_L  >=  Lam_k · v_k + c_k      for every x in the box,   v_k the output of layer k
 
-starting from ``Lam = I`` at the output. An affine layer ``v_k = W v + b`` gives ``Lam W`` and
-``c + Lam·b``. An activation with input bounds ``[l, u]`` is replaced by a line below it where the
-coefficient is positive and a line above it where it is negative (the relaxations of
-:mod:`nnverify.relax`: the ReLU triangle with the adaptive lower line, parallel lines for Tanh and
-Sigmoid).
+starting from ``Lam = a``. An affine layer ``v_k = W v + b`` gives ``Lam W`` and ``c + Lam·b``. An
+activation with input bounds ``[l, u]`` is replaced by a line below it where the coefficient is
+positive and a line above it where it is negative (the relaxations of :mod:`nnverify.relax`: the ReLU
+triangle with the adaptive lower line, parallel lines for Tanh and Sigmoid). At the input, ``min
+Lam_0·x`` over the box is ``Lam_0+ · lower + Lam_0- · upper``; the upper bound is the same construction
+for ``-a``.
 
-At the input, ``min Lam_0·x`` over the box is ``Lam_0+ · lower + Lam_0- · upper``. The upper bound is
-the same construction for ``-y``. Each step's rounding is bounded a priori (Higham's gamma on the sums
-of absolute values, the forward bounds of ``v`` sizing the products' errors) and subtracted, so the
-bound holds for the real-number semantics of the stored weights. The result is intersected with the
-forward bounds, so it is never looser than ``linear`` (nor than ``interval``).
+Which bounds are built this way:
 
-Cost: the forward pass plus, per layer, products of ``(n * outputs, units)`` matrices, twice.
+* the **intermediate** bounds of every ReLU after the first, for the units that the forward ``linear``
+  bounds leave unstable (a stable unit's relaxation is exact whatever its bounds; the first ReLU's
+  inputs are an affine image of the box, which the forward bounds already give exactly). This is what
+  makes the method tight: the forward bounds keep a unit's upper and lower functions apart and lose
+  the cancellations between them, the backward ones do not. Layer by layer, each refined layer's
+  relaxations serve the next one (DeepPoly's order);
+* the **outputs** (the property margins, once they are folded into the last layer), both signs in one
+  pass, or the lower bounds only (``upper_needed=False``).
+
+Each step's rounding is bounded a priori (Higham's gamma on the sums of absolute values, the forward
+bounds of ``v`` sizing the products' errors) and subtracted, so every bound holds for the real-number
+semantics of the stored weights. Results are intersected with the forward bounds, so the method is
+never looser than ``linear`` (nor than ``interval``).
+
+Cost: the forward pass, then per unstable unit and per layer below it a product of a ``(2, units)``
+row pair with the layer's weights (gathered over all boxes of the batch, so the work is proportional
+to the number of unstable units, not to the layer widths), and the outputs' pass.
 """
 
 from __future__ import annotations
@@ -36,29 +47,74 @@ def _vmax(bounds):
     return np.maximum(-lo, hi)  # = max(|lo|, |hi|) per unit, exactly
 
 
-def _back_dense(layer: Dense, lam, c, err, v_in):
-    """``lam · (W v + b) + c`` = ``(lam W) · v + (c + lam · b)`` plus the rounding residual."""
-    n, r, m = lam.shape
-    vmax = _vmax(v_in)  # (n, in)
-    absl = np.abs(lam)
+# ---- per layer, what the backward step needs from the layer's input bounds (arrays (n, units)) ----
+
+
+def _dense_data(layer: Dense, v_in):
+    """The rounding term per output unit: ``gamma (|W| vmax + |b|)`` plus the fused-weight errors."""
+    vmax = _vmax(v_in)
     size = (vmax @ layer.abs_W.T) + np.abs(layer.b)  # (n, m): >= |W v| + |b| over the box
-    own = layer.w_err * vmax.max(axis=1, keepdims=True) + layer.b_err  # fused-weight error terms
-    err = err + (np.einsum("nrm,nm->nr", absl, gamma(m + 1) * size + own) + gamma(m + 1) * np.abs(c)
-                 + (m + 2) * ETA) * SLACK
+    own = layer.w_err * vmax.max(axis=1, keepdims=True) + layer.b_err
+    return (gamma(layer.out_size + 1) * size + own,)
+
+
+def _relu_data(z_in):
+    """The slopes of the relaxation, the upper intercept (>= 0) and ``up_slope * max|z|``."""
+    lo, _ = z_in
+    mid, ls, us = relu_slopes(*z_in)
+    ui = np.where(mid, up(-us * lo), 0.0)  # the line us z + ui lies above us (z - l)
+    return ls, us, ui, us * _vmax(z_in)
+
+
+def _smooth_data(layer, z_in):
+    return (*smooth_lines(layer, *z_in), _vmax(z_in))
+
+
+def _layer_data(layer, v_in, v_out):
+    if isinstance(layer, Dense):
+        return _dense_data(layer, v_in)
+    if isinstance(layer, ReLU):
+        return _relu_data(v_in)
+    if type(layer) in SMOOTH:
+        return _smooth_data(layer, v_in)
+    return v_out
+
+
+# ---- the backward steps ----
+
+
+def _back_dense(layer: Dense, data, lam, c, err):
+    """``lam · (W v + b) + c`` = ``(lam W) · v + (c + lam · b)`` plus the rounding residual."""
+    (term,) = data
+    n, r, m = lam.shape
+    err = err + (np.einsum("nrm,nm->nr", np.abs(lam), term) + gamma(m + 1) * np.abs(c) + (m + 2) * ETA) * SLACK
     c = c + lam @ layer.b
     lam = (lam.reshape(n * r, m) @ layer.W).reshape(n, r, layer.in_size)
     return lam, c, err
 
 
-def _back_activation(lines, lam, c, err, z_in):
+def _back_relu(layer, data, lam, c, err):
+    """The ReLU relaxation without (n, r, m) temporaries for the lines: the lower slope is 0 or 1
+    (exact products), the lower intercept 0 and the upper intercept >= 0."""
+    ls, us, ui, usz = data
+    neg = np.minimum(lam, 0.0)
+    new = (lam - neg) * ls[:, None, :] + neg * us[:, None, :]  # one of the two terms is 0: exact sum
+    add = np.einsum("nrm,nm->nr", neg, ui)  # <= 0
+    m = lam.shape[2]
+    # rounding: neg * us (relative u, times |z| <= zmax), the sum neg · ui and its addition to c
+    err = err + (-U * (1 + 2 * U) * np.einsum("nrm,nm->nr", neg, usz)
+                 + gamma(m + 1) * (np.abs(c) - add) + (m + 2) * ETA) * SLACK
+    return new, c + add, err
+
+
+def _back_smooth(layer, data, lam, c, err):
     """Replace ``v = f(z)`` by its lower line where ``lam >= 0`` and its upper line where ``lam < 0``."""
-    ls, li, us, ui = lines
+    ls, li, us, ui, zmax = data
     pos = lam >= 0
     slope = np.where(pos, ls[:, None, :], us[:, None, :])
     icpt = np.where(pos, li[:, None, :], ui[:, None, :])
     new = lam * slope
     add = np.einsum("nrm,nrm->nr", lam, icpt)
-    zmax = _vmax(z_in)
     m = lam.shape[2]
     # rounding: the products lam*slope (relative u each, times |z| <= zmax) and the sum lam·icpt
     err = err + (U * np.einsum("nrm,nm->nr", np.abs(new), zmax) * (1 + 2 * U)
@@ -67,53 +123,34 @@ def _back_activation(lines, lam, c, err, z_in):
     return new, c + add, err
 
 
-def _back_relu(lam, c, err, z_in):
-    """The ReLU case of :func:`_back_activation` without (n, r, m) temporaries for the lines: the lower
-    slope is 0 or 1 (exact products), the lower intercept 0 and the upper intercept >= 0."""
-    lo, _ = z_in
-    mid, ls, us = relu_slopes(*z_in)
-    ui = np.where(mid, up(-us * lo), 0.0)  # the line us z + ui lies above us (z - l)
-    neg = np.minimum(lam, 0.0)
-    new = (lam - neg) * ls[:, None, :] + neg * us[:, None, :]  # one of the two terms is 0: exact sum
-    add = np.einsum("nrm,nm->nr", neg, ui)  # <= 0
-    m = lam.shape[2]
-    # rounding: neg * us (relative u, times |z| <= zmax), the sum neg · ui and its addition to c
-    err = err + (-U * (1 + 2 * U) * np.einsum("nrm,nm->nr", neg, us * _vmax(z_in))
-                 + gamma(m + 1) * (np.abs(c) - add) + (m + 2) * ETA) * SLACK
-    return new, c + add, err
-
-
-def _back_constant(lam, c, err, v_out):
-    """Any other layer: ``v`` lies in its interval ``v_out``; nothing is propagated further back."""
-    lo, hi = v_out
+def _back_constant(layer, data, lam, c, err):
+    """Any other layer: ``v`` lies in its interval; nothing is propagated further back."""
+    lo, hi = data
     add = np.einsum("nrm,nm->nr", np.maximum(lam, 0.0), lo) + np.einsum("nrm,nm->nr", np.minimum(lam, 0.0), hi)
     m = lam.shape[2]
-    err = err + (gamma(m + 1) * (np.einsum("nrm,nm->nr", np.abs(lam), _vmax(v_out)) + np.abs(c))
+    err = err + (gamma(m + 1) * (np.einsum("nrm,nm->nr", np.abs(lam), _vmax(data)) + np.abs(c))
                  + (m + 2) * ETA) * SLACK
     return np.zeros_like(lam), c + add, err
 
 
-def _backward(layers, pre, out_bounds, lower, upper, both: bool = True):
-    """Sound lower bounds of ``y`` and (``both``) of ``-y`` per output, (n, 2m) or (n, m), in one pass,
-    and the input coefficients used."""
-    n = lower.shape[0]
-    m = out_bounds[0].shape[1]
-    start = np.vstack([np.eye(m), -np.eye(m)]) if both else np.eye(m)
-    lam = np.broadcast_to(start, (n, start.shape[0], m)).copy()
-    c = np.zeros((n, start.shape[0]))
-    err = np.zeros((n, start.shape[0]))
+def _back_step(layer):
+    if isinstance(layer, Dense):
+        return _back_dense
+    if isinstance(layer, ReLU):
+        return _back_relu
+    if type(layer) in SMOOTH:
+        return _back_smooth
+    return _back_constant
+
+
+def _backward(layers, data, lam, lower, upper):
+    """Sound lower bounds (n, r) of the rows ``lam`` (n, r, outputs) of ``layers``' output over the
+    boxes, and the input coefficients used. ``data[k]`` is :func:`_layer_data` of layer ``k``."""
+    n, r = lam.shape[:2]
+    c = np.zeros((n, r))
+    err = np.zeros((n, r))
     for k in range(len(layers) - 1, -1, -1):
-        layer = layers[k]
-        v_in = pre[k]
-        if isinstance(layer, Dense):
-            lam, c, err = _back_dense(layer, lam, c, err, v_in)
-        elif isinstance(layer, ReLU):
-            lam, c, err = _back_relu(lam, c, err, v_in)
-        elif type(layer) in SMOOTH:
-            lam, c, err = _back_activation(smooth_lines(layer, *v_in), lam, c, err, v_in)
-        else:
-            v_out = pre[k + 1] if k + 1 < len(layers) else out_bounds
-            lam, c, err = _back_constant(lam, c, err, v_out)
+        lam, c, err = _back_step(layers[k])(layers[k], data[k], lam, c, err)
     d = lower.shape[1]
     val = np.einsum("nrd,nd->nr", np.maximum(lam, 0.0), lower) + np.einsum("nrd,nd->nr", np.minimum(lam, 0.0), upper)
     xmax = _vmax((lower, upper))
@@ -121,24 +158,59 @@ def _backward(layers, pre, out_bounds, lower, upper, both: bool = True):
     return down(down(val + c) - err), lam
 
 
-def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True):
-    """Forward linear bounds for the hidden layers, backward bounds for the outputs, intersected.
+def _refine(layers, data, k, z, lower, upper, chunk: int = 4096):
+    """Tighten the bounds ``z`` entering the ReLU ``layers[k]`` by backward bounds through
+    ``layers[:k]``, for the units that ``z`` leaves unstable; the others keep their bounds."""
+    lo, hi = z
+    box, unit = np.nonzero((lo < 0) & (hi > 0))
+    if box.size == 0:
+        return z
+    lo, hi = lo.copy(), hi.copy()
+    m = lo.shape[1]
+    for s in range(0, box.size, chunk):
+        b, u = box[s:s + chunk], unit[s:s + chunk]
+        p = np.arange(b.size)
+        start = np.zeros((b.size, 2, m))
+        start[p, 0, u] = 1.0
+        start[p, 1, u] = -1.0
+        sub = [tuple(a[b] for a in dk) for dk in data[:k]]
+        val, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
+        lo[b, u] = np.maximum(lo[b, u], val[:, 0])
+        hi[b, u] = np.minimum(hi[b, u], -val[:, 1])
+    return lo, hi
+
+
+def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    """Forward linear bounds, refined backwards for the unstable ReLU units and the outputs.
 
     With ``keep=True`` also returns ``pre`` (the bounds entering each layer) and ``coef`` (n, d,
     outputs): the input coefficients of the outputs' backward lower bounds. ``upper_needed=False``
-    skips the backward pass for the upper bounds (they stay the forward ones: sound, looser), which
-    halves the backward work when only proofs of safety matter (``decide`` mode).
+    skips the backward pass for the outputs' upper bounds (they stay the forward ones: sound, looser),
+    which saves work when only proofs of safety matter (``decide`` mode). ``prior`` (known bounds
+    entering the layers, see :mod:`nnverify.prior`) goes to the forward pass, so the units it proves
+    stable are not refined.
     """
-    lo, hi, info = linear_bounds(layers, lower, upper, keep=True)
-    pre = info["pre"]
+    lo, hi, info = linear_bounds(layers, lower, upper, keep=True, prior=prior)
     if not any(isinstance(layer, Dense) for layer in layers):
         return (lo, hi, info) if keep else (lo, hi)
-    both, lam = _backward(layers, pre, (lo, hi), lower, upper, upper_needed)
+    pre = list(info["pre"]) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
+    data = []
+    seen_relu = False
+    for k, layer in enumerate(layers):
+        if isinstance(layer, ReLU):
+            if seen_relu and k > 0 and isinstance(layers[k - 1], Dense):
+                pre[k] = _refine(layers, data, k, pre[k], lower, upper)
+                out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
+                pre[k + 1] = (np.maximum(out_lo, np.maximum(pre[k][0], 0.0)), np.minimum(out_hi, np.maximum(pre[k][1], 0.0)))
+            seen_relu = True
+        data.append(_layer_data(layer, pre[k], pre[k + 1]))
     m = lo.shape[1]
+    start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
+    lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()
+    both, lam = _backward(layers, data, lam, lower, upper)
     lo = np.maximum(lo, both[:, :m])
     if upper_needed:
         hi = np.minimum(hi, -both[:, m:])
     if keep:
-        return lo, hi, {"pre": pre, "coef": np.transpose(lam[:, :m, :], (0, 2, 1))}
+        return lo, hi, {"pre": pre[:-1], "coef": np.transpose(lam[:, :m, :], (0, 2, 1))}
     return lo, hi
-

@@ -30,9 +30,13 @@ from nnverify.interval import interval_bounds
 from nnverify.load import load_model
 from nnverify.milp import decide_box, require_supported
 from nnverify.network import forward
+from nnverify.parallel import ParallelBound, default_jobs
+from nnverify.prior import Prior
 from nnverify.result import Counterexample, Result, Status, ViolationRate
 from nnverify.spec import Property
 from nnverify.split import SPLITS, target_rows
+
+PRIOR_BYTES = 512 << 20  # memory for the bounds the waiting boxes carry; beyond it the search goes depth first
 
 
 @dataclass(frozen=True)
@@ -46,12 +50,13 @@ class VerifyOptions:
     max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
     precision: float = 1e-3  #: stop once upper - lower <= precision (0: run until decided)
     decide: bool = False  #: stop at the first confirmed counterexample or the proof
-    batch_size: int = 4096  #: boxes bounded together
+    batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about half a second)
     samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
     seed: int = 0  #: seed of the sampling
     max_frontier: int = 1 << 20  #: above this many waiting boxes the search goes depth first
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.milp)
+    jobs: int | None = None  #: processes that bound each batch (nnverify.parallel); None: every core (Linux)
 
     def check(self) -> "VerifyOptions":
         get_method(self.method)
@@ -63,6 +68,8 @@ class VerifyOptions:
             raise OptionsError(f"max_depth must be a whole number >= 0, got {self.max_depth}")
         if not (0 <= self.precision <= 1):
             raise OptionsError(f"precision must lie in [0, 1], got {self.precision}")
+        if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
+            raise OptionsError(f"jobs must be a whole number >= 1 (or None for every core), got {self.jobs}")
         if self.batch_size < 1 or self.samples < 0 or (self.max_boxes is not None and self.max_boxes < 1):
             raise OptionsError("batch_size and max_boxes must be >= 1 and samples >= 0")
         return self
@@ -133,7 +140,8 @@ class _Search:
     def __init__(self, net, prop, opts, progress):
         self.net, self.prop, self.opts, self.progress = net, prop, opts, progress
         self.spec = _Spec(net, prop)
-        self.bound = get_method(opts.method)
+        jobs = default_jobs() if opts.jobs is None else opts.jobs
+        self.bound = ParallelBound(get_method(opts.method), jobs)
         self.split = SPLITS[opts.split]
         self.rng = np.random.default_rng(opts.seed)
         los = np.array([b.lower for b in prop.domain])
@@ -149,8 +157,12 @@ class _Search:
             require_supported(self.spec.layers)
         self.exact_volume = 0.0  # the part of safe_volume proved by the exact check
         self.exact_boxes = 0
-        self.frontier = Frontier(net.n_inputs, opts.max_frontier)
-        self.frontier.push(los, his, 0)
+        # each waiting box carries the bounds its parent proved (nnverify.prior), within a memory budget
+        self.prior = Prior(self.spec.layers, net.n_inputs) if self.spec.layers is not None else None
+        width = self.prior.width if self.prior is not None else 0
+        cap = opts.max_frontier if width == 0 else min(opts.max_frontier, max(PRIOR_BYTES // (4 * width), 1024))
+        self.frontier = Frontier(net.n_inputs, cap, width)
+        self.frontier.push(los, his, 0, None if self.prior is None else self.prior.root(los.shape[0]))
         self.domain = (los, his)
         self.attack_seconds = 0.0
         self.safe_volume = 0.0
@@ -193,8 +205,8 @@ class _Search:
             if self.cex is not None:
                 return
         # and fresh random restarts over the whole domain, for tiny violated regions far from any small
-        # box, within a tenth of the time spent so far
-        if self.attack_seconds <= 0.1 * self.elapsed():
+        # box, until they have had a twentieth of the time spent so far
+        while self.cex is None and self.attack_seconds <= 0.05 * self.elapsed():
             t0 = time.perf_counter()
             j = int(self.rng.integers(len(self.domain[0])))
             x, v = pgd(self.spec.layers, self.spec.groups, self.domain[0][j], self.domain[1][j], self.rng,
@@ -237,6 +249,10 @@ class _Search:
         return None
 
     def run(self) -> Result:
+        with self.bound.limits():
+            return self._run()
+
+    def _run(self) -> Result:
         dom = self.frontier.arrays()
         self.confirm(self.sample_boxes(dom[0], dom[1], max(1, 256 // dom[0].shape[0])))
         if self.cex is None and self.spec.layers is not None:  # falsify before bisecting
@@ -246,22 +262,34 @@ class _Search:
                 if self.cex is not None:
                     break
         reason, inflight = None, None
+        batch = min(self.opts.batch_size, 256)
         try:
             while (reason := self.stop_reason()) is None:
-                inflight = self.frontier.pop(self.opts.batch_size)
+                inflight = self.frontier.pop(batch)
+                t0 = time.perf_counter()
                 self.step(*inflight)
+                batch = self.next_batch(inflight[0].shape[0], time.perf_counter() - t0)
                 inflight = None
                 if self.progress is not None:
                     self.progress(1.0 - self.unknown_volume_estimate() / self.domain_volume, self.boxes, self.elapsed())
         except KeyboardInterrupt:
             reason = "interrupted"
             if inflight is not None:  # counted as unknown again: conservative even if half committed
-                self.frontier.push(inflight[0], inflight[1], inflight[2])
+                self.frontier.push(*inflight)
         if reason == "decided" and self.leaves:
             reason = "max_depth"
         return self.finish(reason)
 
-    def step(self, lower, upper, depth):
+    def next_batch(self, n, seconds, target: float = 1.0):
+        """The next batch size: about ``target`` seconds of work (the cost per box varies with the boxes
+        by orders of magnitude), at most ``batch_size``, and no more than the time left allows."""
+        per_box = max(seconds, 1e-6) / max(n, 1)
+        allowed = target
+        if self.opts.timeout is not None:
+            allowed = min(allowed, max(self.opts.timeout - self.elapsed(), 0.0))
+        return int(np.clip(allowed / per_box, 16, self.opts.batch_size))
+
+    def step(self, lower, upper, depth, known):
         spec, opts = self.spec, self.opts
         self.boxes += lower.shape[0]
         if spec.trivial is not None:
@@ -275,7 +303,8 @@ class _Search:
                 self.violated_volume += total
             return
         # in decide mode only proofs of safety need tight bounds: a violation is decided by a point
-        m_lo, m_hi, info = self.bound(spec.layers, lower, upper, keep=True, upper_needed=not opts.decide)
+        m_lo, m_hi, info = self.bound(spec.layers, lower, upper, keep=True, upper_needed=not opts.decide,
+                                      prior=self.prior.unpack(known))
         safe, violated = spec.classify(m_lo, m_hi)
         unknown = ~(safe | violated)
         if self.cex is None and violated.any():
@@ -309,8 +338,9 @@ class _Search:
                 left_hi, right_lo = u_hi[can].copy(), u_lo[can].copy()
                 left_hi[np.arange(r.size), d] = mv
                 right_lo[np.arange(r.size), d] = mv
+                handed = self.prior.pack([(a[can], b[can]) for a, b in info["pre"]])
                 children = (np.concatenate([u_lo[can], right_lo]), np.concatenate([left_hi, u_hi[can]]),
-                            np.concatenate([u_depth[can] + 1, u_depth[can] + 1]))
+                            np.concatenate([u_depth[can] + 1, u_depth[can] + 1]), np.concatenate([handed, handed]))
         # commit
         if opts.keep_boxes:
             self.kept["safe"].append((lower[safe], upper[safe]))

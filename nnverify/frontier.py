@@ -12,45 +12,51 @@ import numpy as np
 
 
 class Frontier:
-    def __init__(self, dim: int, cap: int):
-        self.dim, self.cap = dim, cap
-        self.buckets = {}  # depth -> list of (lower, upper) chunks
+    """Boxes waiting to be bounded; each may carry a row of ``extra`` values (``extra`` columns; the
+    engine keeps there the bounds its parent box proved, see :mod:`nnverify.prior`)."""
+
+    def __init__(self, dim: int, cap: int, extra: int = 0):
+        self.dim, self.cap, self.extra = dim, cap, extra
+        self.buckets = {}  # depth -> list of (lower, upper, extra) chunks
         self.size = 0
 
     def __len__(self):
         return self.size
 
-    def push(self, lower, upper, depth):
+    def push(self, lower, upper, depth, extra=None):
+        if extra is None:
+            extra = np.empty((lower.shape[0], 0))
         depth = np.broadcast_to(np.asarray(depth), (lower.shape[0],))
         for d in np.unique(depth):
             m = depth == d
-            chunk = (lower, upper) if m.all() else (lower[m], upper[m])
+            chunk = (lower, upper, extra) if m.all() else (lower[m], upper[m], extra[m])
             self.buckets.setdefault(int(d), []).append(chunk)
             self.size += chunk[0].shape[0]
 
     def pop(self, n: int):
-        """Up to ``n`` boxes, as (lower, upper, depth)."""
-        los, his, deps, got = [], [], [], 0
+        """Up to ``n`` boxes, as (lower, upper, depth, extra)."""
+        los, his, exs, deps, got = [], [], [], [], 0
         while got < n and self.buckets:
             d = max(self.buckets) if self.size > self.cap else min(self.buckets)
             chunks = self.buckets[d]
-            lo, hi = chunks.pop()
+            lo, hi, ex = chunks.pop()
             if not chunks:
                 del self.buckets[d]
             take = min(n - got, lo.shape[0])
             if take < lo.shape[0]:
-                self.buckets.setdefault(d, []).append((lo[take:], hi[take:]))
-                lo, hi = lo[:take], hi[:take]
-            los.append(lo), his.append(hi), deps.append(np.full(take, d))
+                self.buckets.setdefault(d, []).append((lo[take:], hi[take:], ex[take:]))
+                lo, hi, ex = lo[:take], hi[:take], ex[:take]
+            los.append(lo), his.append(hi), exs.append(ex), deps.append(np.full(take, d))
             got += take
             self.size -= take
         if not los:
-            return np.empty((0, self.dim)), np.empty((0, self.dim)), np.empty(0, dtype=int)
-        return np.concatenate(los), np.concatenate(his), np.concatenate(deps)
+            return (np.empty((0, self.dim)), np.empty((0, self.dim)), np.empty(0, dtype=int),
+                    np.empty((0, self.extra)))
+        return np.concatenate(los), np.concatenate(his), np.concatenate(deps), np.concatenate(exs)
 
     def arrays(self):
         """Every box still in the frontier (for the final accounting)."""
-        chunks = [(lo, hi) for cs in self.buckets.values() for lo, hi in cs]
+        chunks = [c for cs in self.buckets.values() for c in cs]
         if not chunks:
             return np.empty((0, self.dim)), np.empty((0, self.dim))
         return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])

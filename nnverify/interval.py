@@ -82,14 +82,18 @@ IBP = {
 }
 
 
-def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True):
+def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Propagate a batch of boxes through ``layers``.
 
     Returns ``(lower, upper)`` of the output, or with ``keep=True`` also a dict whose ``pre`` lists
     the bounds entering each layer (the pre-activation bounds the split heuristics look at).
+    ``prior`` (one entry per layer, None or known bounds entering it, see :mod:`nnverify.prior`) is
+    intersected with the bounds entering each layer.
     """
     pre = []
-    for layer in layers:
+    for k, layer in enumerate(layers):
+        if prior is not None and prior[k] is not None:
+            lower, upper = np.maximum(lower, prior[k][0]), np.minimum(upper, prior[k][1])
         if keep:
             pre.append((lower, upper))
         lower, upper = IBP[type(layer)](layer, lower, upper)

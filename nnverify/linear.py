@@ -135,11 +135,13 @@ def _lin_constant(layer, s: _State, box):
 LINEAR = {Dense: _lin_dense, ReLU: _lin_relu, Tanh: _lin_smooth, Sigmoid: _lin_smooth}
 
 
-def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True):
+def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Bounds of a batch of boxes through ``layers`` by forward symbolic linear bounds.
 
     With ``keep=True`` also returns a dict with ``pre`` (the bounds entering each layer) and
-    ``coef`` (n, d, outputs): the input coefficients of the outputs' lower linear bounds.
+    ``coef`` (n, d, outputs): the input coefficients of the outputs' lower linear bounds. ``prior``
+    (one entry per layer, None or known bounds entering it) is intersected with each layer's
+    concrete bounds, which the relaxations of the following layers then use.
     """
     n, d = lower.shape
     c = 0.5 * (lower + upper)
@@ -152,7 +154,9 @@ def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool =
     s = _State(eye, eye.copy(), zeros, zeros, lower, upper, ones, ones)
     box = (c, r, xa)
     pre = []
-    for layer in layers:
+    for k, layer in enumerate(layers):
+        if prior is not None and prior[k] is not None:
+            s.lo, s.hi = np.maximum(s.lo, prior[k][0]), np.minimum(s.hi, prior[k][1])
         if keep:
             pre.append((s.lo, s.hi))
         s = LINEAR.get(type(layer), _lin_constant)(layer, s, box)

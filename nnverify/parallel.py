@@ -1,0 +1,123 @@
+"""Bounding a batch of boxes on several cores.
+
+The bounds of a box do not depend on the other boxes of its batch, so a batch is cut into ``jobs``
+equal parts: one is bounded in this process while worker processes bound the others, and the results
+are put back together in order. The answer is the one a single process computes (up to the
+summation order BLAS picks for a different number of rows, which the rounding terms cover either
+way), so soundness does not depend on how many cores run.
+
+Worker processes live in one pool per Python process, forked on first use and reused by every later
+verification. Forking (Linux) is what makes this safe to switch on by default: the workers inherit
+the loaded modules and never re-import the user's ``__main__``, which ``spawn`` and ``forkserver`` do
+(a script that calls ``verify`` without an ``if __name__ == "__main__"`` guard would run again in
+every worker). Elsewhere the default is one process; ``jobs=N`` asks for more anyway. Workers ignore
+SIGINT, so Ctrl-C reaches the search alone, which stops with its sound partial result. Each process, this one included
+while a parallel search runs, is held to one BLAS thread (threadpoolctl): two processes with a BLAS
+thread pool each on two cores are slower than one process.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import nullcontext
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+_pool = None
+_pool_workers = 0
+
+
+def default_jobs() -> int:
+    """The cores this process may run on, on Linux; 1 elsewhere (see the module docstring)."""
+    if not sys.platform.startswith("linux"):
+        return 1
+    return max(len(os.sched_getaffinity(0)), 1)
+
+
+def _init_worker():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threadpool_limits(1, user_api="blas")
+
+
+def _get_pool(workers: int):
+    global _pool, _pool_workers
+    if _pool is None or _pool_workers < workers:
+        shutdown()
+        ctx = multiprocessing.get_context("fork")
+        _pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+        _pool_workers = workers
+    return _pool
+
+
+def shutdown():
+    """Stop the worker processes (they are started again when needed)."""
+    global _pool, _pool_workers
+    if _pool is not None:
+        _pool.shutdown(wait=False, cancel_futures=True)
+    _pool, _pool_workers = None, 0
+
+
+atexit.register(shutdown)
+
+
+def _join(parts):
+    """Concatenate the (lower, upper, info) results of consecutive parts of a batch."""
+    lo = np.concatenate([p[0] for p in parts])
+    hi = np.concatenate([p[1] for p in parts])
+    info = {}
+    for key, value in parts[0][2].items():
+        if key == "pre":
+            info[key] = [(np.concatenate([p[2][key][k][0] for p in parts]),
+                          np.concatenate([p[2][key][k][1] for p in parts])) for k in range(len(value))]
+        else:
+            info[key] = np.concatenate([p[2][key] for p in parts])
+    return lo, hi, info
+
+
+class ParallelBound:
+    """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` processes per batch; batches
+    of fewer than ``2 * min_part`` boxes stay in this process."""
+
+    def __init__(self, fn, jobs: int, min_part: int = 64):
+        self.fn, self.jobs, self.min_part = fn, jobs, min_part
+
+    def limits(self):
+        """A context holding this process to one BLAS thread while the search runs in parallel."""
+        return threadpool_limits(1, user_api="blas") if self.jobs > 1 else nullcontext()
+
+    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+        n = lower.shape[0]
+        parts = min(self.jobs, n // self.min_part)
+        if parts <= 1:
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+
+        def part(a, b):
+            p = None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
+            return (layers, lower[a:b], upper[a:b]), {"keep": True, "upper_needed": upper_needed, "prior": p}
+
+        cuts = np.linspace(0, n, parts + 1).astype(int)
+        spans = list(zip(cuts[:-1], cuts[1:]))
+        try:
+            pool = _get_pool(parts - 1)
+            futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
+        except (BrokenProcessPool, RuntimeError, OSError):  # no workers: do it all here
+            shutdown()
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        args, kw = part(*spans[0])
+        results = [self.fn(*args, **kw)]
+        for span, future in zip(spans[1:], futures):
+            try:
+                results.append(future.result())
+            except BrokenProcessPool:  # a worker died (out of memory, killed): redo its part here
+                shutdown()
+                args, kw = part(*span)
+                results.append(self.fn(*args, **kw))
+        lo, hi, info = _join(results)
+        return (lo, hi, info) if keep else (lo, hi)

@@ -1,0 +1,127 @@
+"""Backward refinement of intermediate bounds, bounds handed down to child boxes, and bounding a
+batch over several processes."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from conftest import random_box, random_net, uniform
+from nnverify import verify
+from nnverify.crown import crown_bounds
+from nnverify.frontier import Frontier
+from nnverify.linear import linear_bounds
+from nnverify.network import Dense, Network, ReLU, forward_layers
+from nnverify.parallel import ParallelBound
+from nnverify.prior import Prior
+from nnverify.spec import Box, Greater, Property
+
+
+def cancelling():
+    # x in [-1, 1]; h = relu(x); a = b = h - 0.4 in [-0.4, 0.6]; z = relu(a) - relu(b) + 0.5 (= 0.5).
+    # relu(a) >= a (the adaptive lower line: 0.6 > 0.4) and relu(b) <= 0.6 (b + 0.4).
+    # Backward: z >= a - 0.6 b - 0.24 + 0.5 = 0.4 h + 0.1 >= 0.1, so the last ReLU is stable.
+    # Forward: z >= L(a) - 0.6 (U(b) + 0.4) + 0.5 with L(a) = 0 - 0.4 and U(b) = (x + 1) / 2 - 0.4,
+    # i.e. 0.1 - 0.3 (x + 1) >= -0.5: the lower and upper lines of h never cancel. The interval bound,
+    # which the forward method also takes, is 0.5 - 0.6 = -0.1: unstable either way.
+    return (Dense([[1.0]], [0.0]), ReLU(), Dense([[1.0], [1.0]], [-0.4, -0.4]), ReLU(),
+            Dense([[1.0, -1.0]], [0.5]), ReLU(), Dense([[1.0]], [0.0]))
+
+
+def test_refinement_recovers_a_cancellation_by_hand():
+    layers = cancelling()
+    lo, hi = np.array([[-1.0]]), np.array([[1.0]])
+    _, _, lin = linear_bounds(layers, lo, hi, keep=True)
+    _, _, cro = crown_bounds(layers, lo, hi, keep=True)
+    assert lin["pre"][5][0][0, 0] == pytest.approx(-0.1, abs=1e-9)
+    assert cro["pre"][5][0][0, 0] == pytest.approx(0.1, abs=1e-9) and cro["pre"][5][0][0, 0] <= 0.1
+    assert cro["pre"][5][1][0, 0] >= 0.5
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), depth=st.integers(2, 5), width=st.integers(2, 24),
+       box_width=st.sampled_from([1e-6, 0.05, 0.5, 2.0]))
+def test_refined_and_handed_down_bounds_contain_sampled_points(seed, depth, width, box_width):
+    rng = np.random.default_rng(seed)
+    d = int(rng.integers(1, 5))
+    net = random_net(rng, [d] + [width] * depth + [int(rng.integers(1, 4))], scale=2.0)
+    layers = net.layers
+    lo, hi = random_box(rng, d, box_width)
+    # bound the parent, hand its bounds down (float32, outward) to one half of it
+    _, _, parent = crown_bounds(layers, lo[None], hi[None], keep=True)
+    prior = Prior(layers, d)
+    known = prior.unpack(prior.pack(parent["pre"]))
+    cut = int(rng.integers(d))
+    c_lo, c_hi = lo.copy(), hi.copy()
+    c_lo[cut] = 0.5 * (lo[cut] + hi[cut])
+    x = np.vstack([uniform(rng, c_lo, c_hi, 3000), c_lo, c_hi])
+    acts = forward_layers(layers, x, keep=True)
+    with_prior = crown_bounds(layers, c_lo[None], c_hi[None], keep=True, prior=known)
+    without = crown_bounds(layers, c_lo[None], c_hi[None], keep=True)
+    for a, b, info in (with_prior, without):
+        assert np.all(acts[-1] >= a) and np.all(acts[-1] <= b)
+        for k, (p_lo, p_hi) in enumerate(info["pre"]):
+            assert np.all(acts[k] >= p_lo) and np.all(acts[k] <= p_hi), k
+    # the handed-down bounds are used: every layer's bounds lie inside them. (They need not be inside
+    # the bounds found without them: tighter bounds can flip an adaptive lower line for the worse.)
+    for k, got in enumerate(with_prior[2]["pre"]):
+        if known[k] is not None:
+            assert np.all(got[0] >= known[k][0]) and np.all(got[1] <= known[k][1])
+
+
+def test_prior_rounds_outward_to_float32():
+    layers = (Dense(np.ones((3, 2)), np.zeros(3)), ReLU(), Dense(np.ones((1, 3)), np.zeros(1)))
+    prior = Prior(layers, 2)
+    assert prior.width == 6
+    lo = np.array([[0.1, -1e-50, 1e300]])
+    hi = np.array([[0.3, 1e-50, 3e300]])
+    pre = [None, (lo, hi), None]
+    (got_lo, got_hi) = prior.unpack(prior.pack(pre))[1]
+    assert np.all(got_lo <= lo) and np.all(got_hi >= hi)
+    assert got_lo[0, 0] > 0.1 - 1e-7 and got_hi[0, 0] < 0.3 + 1e-7  # one float32 step at most
+    root = prior.unpack(prior.root(2))
+    assert np.all(np.isneginf(root[1][0])) and np.all(np.isposinf(root[1][1])) and root[0] is None
+
+
+def test_frontier_keeps_each_box_with_its_extra_row():
+    f = Frontier(1, cap=100, extra=2)
+    lo = np.arange(5.0)[:, None]
+    f.push(lo, lo + 1, np.array([0, 1, 0, 1, 0]), np.hstack([lo, -lo]))
+    got_lo, got_hi, depth, extra = f.pop(10)
+    assert got_lo.shape == (5, 1) and len(f) == 0
+    assert np.array_equal(extra[:, 0], got_lo[:, 0]) and np.array_equal(extra[:, 1], -got_lo[:, 0])
+    assert list(depth) == [0, 0, 0, 1, 1]  # shallowest first
+
+
+def test_parallel_bounds_equal_the_serial_ones(rng):
+    net = random_net(rng, [3, 20, 20, 20, 2])
+    c = rng.normal(size=(300, 3))
+    lo, hi = c - 0.3, c + 0.3
+    serial = crown_bounds(net.layers, lo, hi, keep=True)
+    parallel = ParallelBound(crown_bounds, 3)(net.layers, lo, hi, keep=True)
+    np.testing.assert_allclose(parallel[0], serial[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(parallel[1], serial[1], rtol=1e-12, atol=1e-12)
+    for (a, b), (p, q) in zip(serial[2]["pre"], parallel[2]["pre"]):
+        np.testing.assert_allclose(p, a, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(q, b, rtol=1e-12, atol=1e-12)
+    assert parallel[2]["coef"].shape == serial[2]["coef"].shape
+
+
+def test_one_and_two_processes_agree_on_a_search(rng):
+    net = random_net(rng, [2, 16, 16, 2])
+    prop = Property.of("p", (Box([-1, -1], [1, 1]),), Greater(0, 1), 2)
+    one = verify(net, prop, jobs=1, precision=1e-3, timeout=30, batch_size=512)
+    two = verify(net, prop, jobs=2, precision=1e-3, timeout=30, batch_size=512)
+    assert one.status is two.status
+    for r in (one, two):  # both brackets hold the same true rate, so they overlap
+        assert r.violation_rate.lower <= two.violation_rate.upper and two.violation_rate.lower <= r.violation_rate.upper
+    if two.counterexample is not None:
+        y = net(two.counterexample.input)
+        assert y[0] <= y[1]
+
+
+def test_jobs_must_be_positive():
+    from nnverify.errors import OptionsError
+
+    net = Network((Dense([[1.0], [2.0]], [0.0, 0.0]),))
+    with pytest.raises(OptionsError, match="jobs"):
+        verify(net, Property.of("p", (Box([0.0], [1.0]),), Greater(1, 0), 2), jobs=0)
