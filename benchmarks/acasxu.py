@@ -2,6 +2,7 @@
 
     python benchmarks/acasxu.py                        # all 186 instances, 116 s each, --decide
     python benchmarks/acasxu.py --only prop_3 --timeout 10
+    python benchmarks/acasxu.py --jobs 1               # on one core
     python benchmarks/acasxu.py --measure --timeout 60 --only prop_2 --method interval,linear,crown
                                                        # violation-rate gaps vs Monte Carlo, per method
 
@@ -25,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import nnverify  # noqa: E402
+from nnverify.parallel import default_jobs  # noqa: E402
 from nnverify.vnnlib import read_vnnlib  # noqa: E402
 
 DEFAULT_DIR = ROOT.parent / "shared" / "benchmarks" / "acasxu"
@@ -46,7 +48,8 @@ def mc_table(folder):
 
 def run_method(args, rows, folder, mc, method):
     opts = nnverify.VerifyOptions(method=method, split=args.split, timeout=args.timeout,
-                                  decide=not args.measure, precision=args.precision, complete=args.complete)
+                                  decide=not args.measure, precision=args.precision, complete=args.complete,
+                                  jobs=args.jobs)
     tally = {"correct": 0, "wrong": 0, "unknown": 0}
     brackets = {"yes": 0, "no": 0}
     total, gaps, slowest = 0.0, [], []
@@ -83,7 +86,7 @@ def run_method(args, rows, folder, mc, method):
     solved = tally["correct"] + tally["wrong"]
     print(f"\n{len(rows)} instances: solved {solved}, correct {tally['correct']}, wrong {tally['wrong']}, "
           f"unknown {tally['unknown']}; total {total:.1f} s (method {method}, split {args.split}, "
-          f"timeout {args.timeout} s{', complete' if args.complete else ''})")
+          f"timeout {args.timeout} s, jobs {opts.jobs or default_jobs()}{', complete' if args.complete else ''})")
     slowest.sort(reverse=True)
     print("slowest: " + ", ".join(f"{n} {t:.1f} s" for t, n in slowest[:5]))
     if args.measure:
@@ -115,6 +118,7 @@ def main():
     ap.add_argument("--method", default="crown", help="bound method, or several separated by commas")
     ap.add_argument("--complete", action="store_true", help="decide boxes left at max depth with the MILP")
     ap.add_argument("--split", default="smear")
+    ap.add_argument("--jobs", type=int, default=None, help="processes per batch (default: every core)")
     ap.add_argument("--measure", action="store_true", help="violation-rate mode instead of --decide")
     ap.add_argument("--precision", type=float, default=1e-3)
     sys.exit(run(ap.parse_args()))

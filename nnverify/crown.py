@@ -13,12 +13,13 @@ for ``-a``.
 
 Which bounds are built this way:
 
-* the **intermediate** bounds of every ReLU after the first, for the units that the forward ``linear``
-  bounds leave unstable (a stable unit's relaxation is exact whatever its bounds; the first ReLU's
-  inputs are an affine image of the box, which the forward bounds already give exactly). This is what
-  makes the method tight: the forward bounds keep a unit's upper and lower functions apart and lose
-  the cancellations between them, the backward ones do not. Layer by layer, each refined layer's
-  relaxations serve the next one (DeepPoly's order);
+* the **intermediate** bounds of every ReLU with two activations or more below it, for the units that
+  the forward ``linear`` bounds leave unstable (a stable unit's relaxation is exact whatever its
+  bounds). This is what makes the method tight: the forward bounds keep a unit's upper and lower
+  functions apart and lose the cancellations between them where a later unit adds them with weights
+  of both signs, the backward ones do not. With one activation below, there is nothing to cancel and
+  both give the same bounds (measured: not one unit of ACAS Xu's second ReLU changes), so those are
+  left alone. Layer by layer, each refined layer's relaxations serve the next one (DeepPoly's order);
 * the **outputs** (the property margins, once they are folded into the last layer), both signs in one
   pass, or the lower bounds only (``upper_needed=False``).
 
@@ -158,7 +159,7 @@ def _backward(layers, data, lam, lower, upper):
     return down(down(val + c) - err), lam
 
 
-def _refine(layers, data, k, z, lower, upper, chunk: int = 4096):
+def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     """Tighten the bounds ``z`` entering the ReLU ``layers[k]`` by backward bounds through
     ``layers[:k]``, for the units that ``z`` leaves unstable; the others keep their bounds."""
     lo, hi = z
@@ -195,14 +196,14 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
         return (lo, hi, info) if keep else (lo, hi)
     pre = list(info["pre"]) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
     data = []
-    seen_relu = False
+    activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        if isinstance(layer, ReLU):
-            if seen_relu and k > 0 and isinstance(layers[k - 1], Dense):
-                pre[k] = _refine(layers, data, k, pre[k], lower, upper)
-                out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
-                pre[k + 1] = (np.maximum(out_lo, np.maximum(pre[k][0], 0.0)), np.minimum(out_hi, np.maximum(pre[k][1], 0.0)))
-            seen_relu = True
+        if isinstance(layer, ReLU) and activations >= 2 and isinstance(layers[k - 1], Dense):
+            pre[k] = _refine(layers, data, k, pre[k], lower, upper)
+            out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
+            pre[k + 1] = (np.maximum(out_lo, np.maximum(pre[k][0], 0.0)), np.minimum(out_hi, np.maximum(pre[k][1], 0.0)))
+        if not isinstance(layer, Dense):
+            activations += 1
         data.append(_layer_data(layer, pre[k], pre[k + 1]))
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)

@@ -9,6 +9,9 @@ them. A box is
   by a sound point evaluation, is a counterexample), then it is bisected along the dimension the split
   heuristic picks, unless it is at ``max_depth``.
 
+Batches are sized to about a second of work (up to ``batch_size``) and bounded on every core
+(:mod:`nnverify.parallel`); each child box carries the bounds its parent proved (:mod:`nnverify.prior`).
+
 Volumes are those of the boxes themselves (float64 products of their sides over the non-degenerate
 inputs). ``lower = violated / domain`` and ``upper = (violated + unknown) / domain``: the volume that
 is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe side of ``upper``,
