@@ -34,3 +34,16 @@ def test_verify_reports_the_corner_before_bisecting():
     r = verify(net, prop, decide=True, timeout=10)
     assert r.status.value == "violated" and r.boxes == 0
     assert r.counterexample.input.sum() >= 1.999
+
+
+def test_starts_are_the_centre_uniform_points_and_face_points():
+    from nnverify.attack import starts_in
+
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 4.0, 3.0])
+    x = starts_in(lo, hi, 400, np.random.default_rng(0))
+    assert x.shape == (400, 3) and np.all(x >= lo) and np.all(x <= hi)
+    assert np.array_equal(x[0], 0.5 * (lo + hi))
+    on_face = (x == lo) | (x == hi)
+    assert not on_face[1:200].any()  # the uniform half
+    share = on_face[200:].mean()  # each coordinate of the other half is on a face with odds 2/3
+    assert 0.55 < share < 0.78

@@ -144,6 +144,8 @@ ACAS_QUICK = [  # decided in a few seconds each by crown bounds and smear splitt
     ("1_2", "prop_1"), ("1_9", "prop_1"), ("1_6", "prop_3"), ("1_4", "prop_3"), ("1_7", "prop_3"),
     ("1_8", "prop_4"), ("1_5", "prop_4"), ("1_2", "prop_2"), ("1_4", "prop_2"), ("2_9", "prop_8"),
     ("3_3", "prop_4"), ("5_1", "prop_2"),
+    ("1_9", "prop_7"),  # violated on about 1e-6 of the box: the falsifier's face starts find it
+    ("1_1", "prop_6"),  # two input boxes; 16 s for nnenum
 ]
 
 
