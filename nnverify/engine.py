@@ -53,10 +53,10 @@ class VerifyOptions:
     max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
     precision: float = 1e-3  #: stop once upper - lower <= precision (0: run until decided)
     decide: bool = False  #: stop at the first confirmed counterexample or the proof
-    batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about half a second)
+    batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about a second of work)
     samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
     seed: int = 0  #: seed of the sampling
-    max_frontier: int = 1 << 20  #: above this many waiting boxes the search goes depth first
+    max_frontier: int = 1 << 20  #: above this many waiting boxes (fewer if their bounds pass PRIOR_BYTES) the search goes depth first
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.parallel); None: every core (Linux)
@@ -290,7 +290,7 @@ class _Search:
         allowed = target
         if self.opts.timeout is not None:
             allowed = min(allowed, max(self.opts.timeout - self.elapsed(), 0.0))
-        return int(np.clip(allowed / per_box, 16, self.opts.batch_size))
+        return int(min(self.opts.batch_size, max(16, allowed / per_box)))
 
     def step(self, lower, upper, depth, known):
         spec, opts = self.spec, self.opts
