@@ -35,8 +35,9 @@ _pool_workers = 0
 
 
 def default_jobs() -> int:
-    """The cores this process may run on, on Linux; 1 elsewhere (see the module docstring)."""
-    if not sys.platform.startswith("linux"):
+    """The cores this process may run on, on Linux; 1 elsewhere (see the module docstring), and in a
+    daemonic process (a ``multiprocessing.Pool`` worker), which may not start processes of its own."""
+    if not sys.platform.startswith("linux") or multiprocessing.current_process().daemon:
         return 1
     return max(len(os.sched_getaffinity(0)), 1)
 
@@ -107,7 +108,7 @@ class ParallelBound:
         try:
             pool = _get_pool(parts - 1)
             futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
-        except (BrokenProcessPool, RuntimeError, OSError):  # no workers: do it all here
+        except Exception:  # no workers (a daemonic process, no fork, no resources): do it all here
             shutdown()
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
         args, kw = part(*spans[0])

@@ -125,3 +125,18 @@ def test_jobs_must_be_positive():
     net = Network((Dense([[1.0], [2.0]], [0.0, 0.0]),))
     with pytest.raises(OptionsError, match="jobs"):
         verify(net, Property.of("p", (Box([0.0], [1.0]),), Greater(1, 0), 2), jobs=0)
+
+
+def _verify_in_pool_worker(_):
+    net = Network((Dense([[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0]),))
+    prop = Property.of("p", (Box([0.0, -1.0], [1.0, 1.0]),), Greater(0, 1), 2)
+    return verify(net, prop, precision=1e-3, timeout=10, batch_size=512).violation_rate.lower
+
+
+def test_verify_runs_inside_a_multiprocessing_pool_worker():
+    # pool workers are daemonic and may not start processes: the search stays in the worker
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        (lower,) = pool.map(_verify_in_pool_worker, [0])
+    assert lower == pytest.approx(0.25, abs=2e-3)  # y0 <= y1 where x0 <= x1: a quarter of the box
