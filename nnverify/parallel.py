@@ -23,6 +23,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import nullcontext
@@ -84,10 +85,16 @@ def _join(parts):
 
 class ParallelBound:
     """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` processes per batch; batches
-    of fewer than ``2 * min_part`` boxes stay in this process."""
+    of fewer than ``2 * min_part`` boxes stay in this process.
+
+    It checks that this pays: the part bounded here, times the number of parts, is what one process
+    would have taken. After three batches in a row that took longer than 0.9 of that (the boxes and
+    bounds sent between processes cost more than the work they share: cheap methods such as
+    ``interval``), the rest of the search stays in this process."""
 
     def __init__(self, fn, jobs: int, min_part: int = 64):
         self.fn, self.jobs, self.min_part = fn, jobs, min_part
+        self.losses = 0
 
     def limits(self):
         """A context holding this process to one BLAS thread while the search runs in parallel."""
@@ -96,7 +103,7 @@ class ParallelBound:
     def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
         n = lower.shape[0]
         parts = min(self.jobs, n // self.min_part)
-        if parts <= 1:
+        if parts <= 1 or self.losses >= 3:
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
 
         def part(a, b):
@@ -105,6 +112,7 @@ class ParallelBound:
 
         cuts = np.linspace(0, n, parts + 1).astype(int)
         spans = list(zip(cuts[:-1], cuts[1:]))
+        t0 = time.perf_counter()
         try:
             pool = _get_pool(parts - 1)
             futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
@@ -112,7 +120,9 @@ class ParallelBound:
             shutdown()
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
         args, kw = part(*spans[0])
+        t1 = time.perf_counter()
         results = [self.fn(*args, **kw)]
+        alone = (time.perf_counter() - t1) * n / max(spans[0][1] - spans[0][0], 1)  # one process, estimated
         for span, future in zip(spans[1:], futures):
             try:
                 results.append(future.result())
@@ -121,4 +131,5 @@ class ParallelBound:
                 args, kw = part(*span)
                 results.append(self.fn(*args, **kw))
         lo, hi, info = _join(results)
+        self.losses = self.losses + 1 if time.perf_counter() - t0 > 0.9 * alone else 0
         return (lo, hi, info) if keep else (lo, hi)
