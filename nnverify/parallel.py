@@ -118,6 +118,7 @@ class ParallelBound:
             futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
         except Exception:  # no workers (a daemonic process, no fork, no resources): do it all here
             shutdown()
+            self.losses = 3  # and do not try again in this search
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
         args, kw = part(*spans[0])
         t1 = time.perf_counter()
