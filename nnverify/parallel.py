@@ -24,6 +24,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import nullcontext
@@ -33,6 +34,9 @@ from threadpoolctl import threadpool_limits
 
 _pool = None
 _pool_workers = 0
+# Python 3.12+ warns when a process with several threads forks. Here the other threads are BLAS's,
+# which registers fork handlers, and the workers run nothing but numpy on the arrays they are sent.
+_FORK_WARNING = r".*multi-threaded, use of fork\(\) may lead to deadlocks.*"
 
 
 def default_jobs() -> int:
@@ -115,7 +119,9 @@ class ParallelBound:
         t0 = time.perf_counter()
         try:
             pool = _get_pool(parts - 1)
-            futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
+            with warnings.catch_warnings():  # workers are forked here, on first use; see _FORK_WARNING
+                warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
+                futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
         except Exception:  # no workers (a daemonic process, no fork, no resources): do it all here
             shutdown()
             self.losses = 3  # and do not try again in this search
