@@ -212,10 +212,13 @@ class _Search:
         while self.cex is None and self.attack_seconds <= 0.05 * self.elapsed():
             t0 = time.perf_counter()
             j = int(self.rng.integers(len(self.domain[0])))
-            x, v = pgd(self.spec.layers, self.spec.groups, self.domain[0][j], self.domain[1][j], self.rng,
-                       starts=128)
-            self.confirm(x[v <= 0])
+            self.attack(self.domain[0][j], self.domain[1][j], starts=128)
             self.attack_seconds += time.perf_counter() - t0
+
+    def attack(self, lower, upper, starts: int = 64):
+        """Projected gradient descent from ``starts`` points of one box; a violation found is confirmed."""
+        x, v = pgd(self.spec.layers, self.spec.groups, lower, upper, self.rng, starts=starts)
+        self.confirm(x[v <= 0])
 
     def alternative_hit(self, y):
         """Per output row of ``y``: the first unsafe alternative it lies in, or -1."""
@@ -260,8 +263,7 @@ class _Search:
         self.confirm(self.sample_boxes(dom[0], dom[1], max(1, 256 // dom[0].shape[0])))
         if self.cex is None and self.spec.layers is not None:  # falsify before bisecting
             for lo, hi in zip(*dom):
-                x, v = pgd(self.spec.layers, self.spec.groups, lo, hi, self.rng)
-                self.confirm(x[v <= 0])
+                self.attack(lo, hi)
                 if self.cex is not None:
                     break
         reason, inflight = None, None

@@ -11,9 +11,9 @@ verification. Forking (Linux) is what makes this safe to switch on by default: t
 the loaded modules and never re-import the user's ``__main__``, which ``spawn`` and ``forkserver`` do
 (a script that calls ``verify`` without an ``if __name__ == "__main__"`` guard would run again in
 every worker). Elsewhere the default is one process; ``jobs=N`` asks for more anyway. Workers ignore
-SIGINT, so Ctrl-C reaches the search alone, which stops with its sound partial result. Each process, this one included
-while a parallel search runs, is held to one BLAS thread (threadpoolctl): two processes with a BLAS
-thread pool each on two cores are slower than one process.
+SIGINT, so Ctrl-C reaches the search alone, which stops with its sound partial result. Each process,
+this one included while a parallel search runs, is held to one BLAS thread (threadpoolctl): two
+processes with a BLAS thread pool each on two cores are slower than one process.
 """
 
 from __future__ import annotations
@@ -122,7 +122,7 @@ class ParallelBound:
             with warnings.catch_warnings():  # workers are forked here, on first use; see _FORK_WARNING
                 warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
                 futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
-        except Exception:  # no workers (a daemonic process, no fork, no resources): do it all here
+        except Exception:  # noqa: BLE001 - no workers (daemonic process, no fork, no resources): do it all here
             shutdown()
             self.losses = 3  # and do not try again in this search
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)

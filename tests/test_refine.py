@@ -112,8 +112,8 @@ def test_one_and_two_processes_agree_on_a_search(rng):
     one = verify(net, prop, jobs=1, precision=1e-3, timeout=30, batch_size=512)
     two = verify(net, prop, jobs=2, precision=1e-3, timeout=30, batch_size=512)
     assert one.status is two.status
-    for r in (one, two):  # both brackets hold the same true rate, so they overlap
-        assert r.violation_rate.lower <= two.violation_rate.upper and two.violation_rate.lower <= r.violation_rate.upper
+    # both brackets hold the same true rate, so they overlap
+    assert one.violation_rate.lower <= two.violation_rate.upper and two.violation_rate.lower <= one.violation_rate.upper
     if two.counterexample is not None:
         y = net(two.counterexample.input)
         assert y[0] <= y[1]
