@@ -12,9 +12,12 @@ Points found here are only candidates: the engine keeps one as a counterexample 
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, forward_layers
+from nnverify.volume import midpoint, sides, uniform
 
 
 def _backward(layers, acts, g):
@@ -33,22 +36,28 @@ def _backward(layers, acts, g):
     return g
 
 
-def descend(layers, rows, x, lower, upper, steps: int, big: float = 0.25):
+def descend(layers, rows, x, lower, upper, steps: int, big: float = 0.25, deadline=None):
     """Signed gradient steps on the largest margin of ``rows`` from the points ``x`` (n, d), each kept
-    in its own box ``[lower, upper]`` (n, d); returns the best point of each and its largest margin."""
-    width = upper - lower
+    in its own box ``[lower, upper]`` (n, d); returns the best point of each and its largest margin.
+    Steps stop early once ``time.perf_counter()`` passes ``deadline``."""
+    w, halved = sides(lower, upper)
+    width = np.where(halved, np.finfo(np.float64).max, w)  # a step never overflows
     n = x.shape[0]
     best_x, best_v = x.copy(), np.full(n, np.inf)
     for t in range(steps):
+        if t and deadline is not None and time.perf_counter() > deadline:
+            break
         acts = forward_layers(layers, x, keep=True)
         m = acts[-1][:, rows]
-        v = m.max(axis=1)
+        v = np.nan_to_num(m.max(axis=1), nan=np.inf)
         better = v < best_v
         best_x[better], best_v[better] = x[better], v[better]
         g = np.zeros_like(acts[-1])
         g[np.arange(n), rows[np.argmax(m, axis=1)]] = 1.0
         step = big * (1.0 - t / steps) + 0.01
-        x = np.clip(x - step * width * np.sign(_backward(layers, acts, g)), lower, upper)
+        with np.errstate(over="ignore", invalid="ignore"):
+            moved = x - step * width * np.sign(np.nan_to_num(_backward(layers, acts, g)))
+        x = np.clip(moved, lower, upper)
     return best_x, best_v
 
 
@@ -57,22 +66,22 @@ def starts_in(lower, upper, n, rng):
     each coordinate put on its lower face, its upper face or uniform between, with equal odds (a
     ReLU network is piecewise linear, so its minima over a box often lie on faces: on ACAS Xu
     property 7 of network 1_9 such starts reach the violated region about 30 times as often)."""
-    x = lower + rng.random((n, lower.size)) * (upper - lower)
+    x = uniform(lower, upper, rng.random((n, lower.size)))
     half = n // 2
     r = rng.random((n - half, lower.size))
     x[half:] = np.where(r < 1 / 3, lower, np.where(r < 2 / 3, upper, x[half:]))
-    x[0] = 0.5 * (lower + upper)
+    x[0] = midpoint(lower, upper)
     return x
 
 
-def pgd(layers, groups, lower, upper, rng, starts: int = 64, steps: int = 40):
+def pgd(layers, groups, lower, upper, rng, starts: int = 64, steps: int = 40, deadline=None):
     """Candidate violating points of the box ``[lower, upper]`` (1-D arrays) from the starts of
     :func:`starts_in`, sorted by their largest margin (most violating first)."""
     found, score = [], []
     for rows in groups:
         x = starts_in(lower, upper, starts, rng)
         lo, hi = np.broadcast_to(lower, x.shape), np.broadcast_to(upper, x.shape)
-        bx, bv = descend(layers, rows, x, lo, hi, steps)
+        bx, bv = descend(layers, rows, x, lo, hi, steps, deadline=deadline)
         found.append(bx)
         score.append(bv)
     x, v = np.concatenate(found), np.concatenate(score)

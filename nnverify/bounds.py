@@ -16,16 +16,48 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.errors import OptionsError, PropertyError
 from nnverify.crown import crown_bounds
+from nnverify.errors import OptionsError, PropertyError
+from nnverify.fparith import valid
 from nnverify.interval import interval_bounds
 from nnverify.linear import linear_bounds
 from nnverify.network import Dense, Network, compose
 
+
+class _Valid:
+    """A bound method whose every bound is a valid one: an end that is NaN, a lower end of ``+inf`` or
+    an upper end of ``-inf`` (overflow: see :func:`nnverify.fparith.valid`) becomes the infinite bound
+    on its side, which proves nothing, so the box it belongs to stays unknown. The methods already do
+    this layer by layer; this is the last guard, also over the bounds entering each layer (``pre``),
+    so a child box is never handed one. (A class, not a closure: it is pickled to the worker
+    processes.)"""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.__name__ = fn.__name__
+        self.__doc__ = fn.__doc__
+
+    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+        with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
+            out = self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        lo, hi = _unbounded(*out[:2])
+        if not keep:
+            return lo, hi
+        info = dict(out[2])
+        info["pre"] = [_unbounded(a, b) for a, b in info["pre"]]
+        if "coef" in info:
+            info["coef"] = np.nan_to_num(info["coef"], nan=0.0, posinf=0.0, neginf=0.0)  # heuristics only
+        return lo, hi, info
+
+
+def _unbounded(lo, hi):
+    return valid(lo, hi)
+
+
 METHODS = {
-    "interval": interval_bounds,
-    "linear": linear_bounds,
-    "crown": crown_bounds,
+    "interval": _Valid(interval_bounds),
+    "linear": _Valid(linear_bounds),
+    "crown": _Valid(crown_bounds),
 }
 
 

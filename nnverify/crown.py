@@ -52,11 +52,14 @@ def _vmax(bounds):
 
 
 def _dense_data(layer: Dense, v_in):
-    """The rounding term per output unit: ``gamma (|W| vmax + |b|)`` plus the fused-weight errors."""
+    """The rounding term per output unit, ``gamma (|W| vmax + |b|)`` plus the fused-weight errors, and
+    per box ``sum vmax``: each entry of ``lam W`` may lose up to ``(m + 1) ETA`` to underflow, which
+    costs up to that times ``|v_i|`` in the function's value."""
     vmax = _vmax(v_in)
     size = (vmax @ layer.abs_W.T) + np.abs(layer.b)  # (n, m): >= |W v| + |b| over the box
     own = layer.w_err * vmax.max(axis=1, keepdims=True) + layer.b_err
-    return (gamma(layer.out_size + 1) * size + own,)
+    # (+ ETA: gamma * size underflows where size is subnormal)
+    return gamma(layer.out_size + 1) * size + own + ETA, vmax.sum(axis=1)
 
 
 def _relu_data(z_in):
@@ -64,11 +67,13 @@ def _relu_data(z_in):
     lo, _ = z_in
     mid, ls, us = relu_slopes(*z_in)
     ui = np.where(mid, up(-us * lo), 0.0)  # the line us z + ui lies above us (z - l)
-    return ls, us, ui, us * _vmax(z_in)
+    zmax = _vmax(z_in)
+    return ls, us, ui, us * zmax, zmax.sum(axis=1)
 
 
 def _smooth_data(layer, z_in):
-    return (*smooth_lines(layer, *z_in), _vmax(z_in))
+    zmax = _vmax(z_in)
+    return (*smooth_lines(layer, *z_in), zmax, zmax.sum(axis=1))
 
 
 def _layer_data(layer, v_in, v_out):
@@ -86,9 +91,10 @@ def _layer_data(layer, v_in, v_out):
 
 def _back_dense(layer: Dense, data, lam, c, err):
     """``lam · (W v + b) + c`` = ``(lam W) · v + (c + lam · b)`` plus the rounding residual."""
-    (term,) = data
+    term, vsum = data
     n, r, m = lam.shape
-    err = err + (np.einsum("nrm,nm->nr", np.abs(lam), term) + gamma(m + 1) * np.abs(c) + (m + 2) * ETA) * SLACK
+    err = err + (np.einsum("nrm,nm->nr", np.abs(lam), term) + gamma(m + 1) * np.abs(c)
+                 + (m + 2) * ETA * (1.0 + vsum[:, None])) * SLACK
     c = c + lam @ layer.b
     lam = (lam.reshape(n * r, m) @ layer.W).reshape(n, r, layer.in_size)
     return lam, c, err
@@ -97,30 +103,32 @@ def _back_dense(layer: Dense, data, lam, c, err):
 def _back_relu(layer, data, lam, c, err):
     """The ReLU relaxation without (n, r, m) temporaries for the lines: the lower slope is 0 or 1
     (exact products), the lower intercept 0 and the upper intercept >= 0."""
-    ls, us, ui, usz = data
+    ls, us, ui, usz, zsum = data
     neg = np.minimum(lam, 0.0)
     new = (lam - neg) * ls[:, None, :] + neg * us[:, None, :]  # one of the two terms is 0: exact sum
     add = np.einsum("nrm,nm->nr", neg, ui)  # <= 0
     m = lam.shape[2]
-    # rounding: neg * us (relative u, times |z| <= zmax), the sum neg · ui and its addition to c
+    # rounding: neg * us (relative u, or ETA where it underflows, times |z| <= zmax), the sum neg · ui
+    # and its addition to c
     err = err + (-U * (1 + 2 * U) * np.einsum("nrm,nm->nr", neg, usz)
-                 + gamma(m + 1) * (np.abs(c) - add) + (m + 2) * ETA) * SLACK
+                 + gamma(m + 1) * (np.abs(c) - add) + (m + 2) * ETA + ETA * zsum[:, None]) * SLACK
     return new, c + add, err
 
 
 def _back_smooth(layer, data, lam, c, err):
     """Replace ``v = f(z)`` by its lower line where ``lam >= 0`` and its upper line where ``lam < 0``."""
-    ls, li, us, ui, zmax = data
+    ls, li, us, ui, zmax, zsum = data
     pos = lam >= 0
     slope = np.where(pos, ls[:, None, :], us[:, None, :])
     icpt = np.where(pos, li[:, None, :], ui[:, None, :])
     new = lam * slope
     add = np.einsum("nrm,nrm->nr", lam, icpt)
     m = lam.shape[2]
-    # rounding: the products lam*slope (relative u each, times |z| <= zmax) and the sum lam·icpt
+    # rounding: the products lam*slope (relative u each, or ETA where they underflow, times |z| <= zmax)
+    # and the sum lam·icpt
     err = err + (U * np.einsum("nrm,nm->nr", np.abs(new), zmax) * (1 + 2 * U)
                  + gamma(m + 1) * (np.einsum("nrm,nrm->nr", np.abs(lam), np.abs(icpt)) + np.abs(c))
-                 + (m + 2) * ETA) * SLACK
+                 + (m + 2) * ETA + ETA * zsum[:, None]) * SLACK
     return new, c + add, err
 
 
@@ -156,7 +164,10 @@ def _backward(layers, data, lam, lower, upper):
     val = np.einsum("nrd,nd->nr", np.maximum(lam, 0.0), lower) + np.einsum("nrd,nd->nr", np.minimum(lam, 0.0), upper)
     xmax = _vmax((lower, upper))
     err = err + (gamma(d + 2) * (np.einsum("nrd,nd->nr", np.abs(lam), xmax) + np.abs(c)) + (d + 2) * ETA) * SLACK
-    return down(down(val + c) - err), lam
+    raw = val + c
+    out = down(down(raw) - err)
+    # an overflow says nothing about the sign (and down(inf) would be finite): no bound
+    return np.where(np.isfinite(raw) & np.isfinite(err), out, -np.inf), lam
 
 
 def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
@@ -176,8 +187,8 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
         start[p, 1, u] = -1.0
         sub = [tuple(a[b] for a in dk) for dk in data[:k]]
         val, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
-        lo[b, u] = np.maximum(lo[b, u], val[:, 0])
-        hi[b, u] = np.minimum(hi[b, u], -val[:, 1])
+        lo[b, u] = np.fmax(lo[b, u], val[:, 0])
+        hi[b, u] = np.fmin(hi[b, u], -val[:, 1])
     return lo, hi
 
 
@@ -201,7 +212,7 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
         if isinstance(layer, ReLU) and activations >= 2 and isinstance(layers[k - 1], Dense):
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
             out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
-            pre[k + 1] = (np.maximum(out_lo, np.maximum(pre[k][0], 0.0)), np.minimum(out_hi, np.maximum(pre[k][1], 0.0)))
+            pre[k + 1] = (np.fmax(out_lo, np.maximum(pre[k][0], 0.0)), np.fmin(out_hi, np.maximum(pre[k][1], 0.0)))
         if not isinstance(layer, Dense):
             activations += 1
         data.append(_layer_data(layer, pre[k], pre[k + 1]))
@@ -209,9 +220,9 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()
     both, lam = _backward(layers, data, lam, lower, upper)
-    lo = np.maximum(lo, both[:, :m])
+    lo = np.fmax(lo, both[:, :m])
     if upper_needed:
-        hi = np.minimum(hi, -both[:, m:])
+        hi = np.fmin(hi, -both[:, m:])
     if keep:
         return lo, hi, {"pre": pre[:-1], "coef": np.transpose(lam[:, :m, :], (0, 2, 1))}
     return lo, hi

@@ -3,8 +3,10 @@
 Each round takes a batch of boxes from the frontier and bounds the property margins ``A y - b`` on
 them. A box is
 
-* **safe** when every unsafe alternative has a margin row proved positive on all of the box,
-* **violated** when some alternative has every margin row proved ``<= 0`` on all of the box,
+* **safe** when every unsafe alternative has a margin row proved positive on all of the box
+  (``>= 0`` for a strict row, see :mod:`nnverify.spec`),
+* **violated** when some alternative has every margin row proved ``<= 0`` on all of the box
+  (``< 0`` for a strict row),
 * **unknown** otherwise: its centre and a random point are evaluated (a violating point, confirmed
   by a sound point evaluation, is a counterexample), then it is bisected along the dimension the split
   heuristic picks, unless it is at ``max_depth``.
@@ -12,10 +14,12 @@ them. A box is
 Batches are sized to about a second of work (up to ``batch_size``) and bounded on every core
 (:mod:`nnverify.parallel`); each child box carries the bounds its parent proved (:mod:`nnverify.prior`).
 
-Volumes are those of the boxes themselves (float64 products of their sides over the non-degenerate
-inputs). ``lower = violated / domain`` and ``upper = (violated + unknown) / domain``: the volume that
-is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe side of ``upper``,
-never as safe.
+Volumes are shares of the domain (:mod:`nnverify.volume`: the union of the property's boxes, cut into
+disjoint pieces, over its non-degenerate inputs), kept by the :class:`~nnverify.ledger.Ledger`:
+``lower`` is the share proved violated and ``upper`` one minus the share proved safe, both rounded
+outward. What is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe
+side of ``upper``, never as safe. Bounds that are not finite (huge boxes) prove nothing: such a box
+stays unknown and is split.
 """
 
 from __future__ import annotations
@@ -25,21 +29,24 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from nnverify import exact
 from nnverify.attack import descend, pgd
 from nnverify.bounds import get_method, margin_layers
 from nnverify.errors import OptionsError, PropertyError
 from nnverify.frontier import Frontier
-from nnverify.interval import interval_bounds
+from nnverify.ledger import Ledger
 from nnverify.load import load_model
 from nnverify.milp import decide_box, require_supported
-from nnverify.network import forward
+from nnverify.network import Dense, forward
 from nnverify.parallel import ParallelBound, default_jobs
 from nnverify.prior import Prior
-from nnverify.result import Counterexample, Result, Status, ViolationRate
+from nnverify.result import Counterexample, Result
 from nnverify.spec import Property
 from nnverify.split import SPLITS, target_rows
+from nnverify.volume import Domain, disjoint, midpoint, sides, uniform
 
 PRIOR_BYTES = 512 << 20  # memory for the bounds the waiting boxes carry; beyond it the search goes depth first
+BATCH_BYTES = 512 << 20  # about the most memory one batch's bounds may take
 
 
 @dataclass(frozen=True)
@@ -61,11 +68,11 @@ class VerifyOptions:
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.parallel); None: every core (Linux)
 
-    def check(self) -> "VerifyOptions":
+    def check(self) -> VerifyOptions:
         get_method(self.method)
         if self.split not in SPLITS:
             raise OptionsError(f"unknown split heuristic {self.split!r}; choose one of {', '.join(sorted(SPLITS))}")
-        if self.timeout is not None and not self.timeout > 0:
+        if self.timeout is not None and not (isinstance(self.timeout, (int, float)) and self.timeout > 0):
             raise OptionsError(f"timeout must be a positive number of seconds, got {self.timeout}")
         if not (isinstance(self.max_depth, int) and self.max_depth >= 0):
             raise OptionsError(f"max_depth must be a whole number >= 0, got {self.max_depth}")
@@ -73,8 +80,13 @@ class VerifyOptions:
             raise OptionsError(f"precision must lie in [0, 1], got {self.precision}")
         if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
             raise OptionsError(f"jobs must be a whole number >= 1 (or None for every core), got {self.jobs}")
-        if self.batch_size < 1 or self.samples < 0 or (self.max_boxes is not None and self.max_boxes < 1):
-            raise OptionsError("batch_size and max_boxes must be >= 1 and samples >= 0")
+        for name, least in (("batch_size", 1), ("samples", 0), ("seed", 0), ("max_frontier", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise OptionsError(f"{name} must be a whole number >= {least}, got {value!r}")
+        if self.max_boxes is not None and (isinstance(self.max_boxes, bool) or
+                                           not isinstance(self.max_boxes, (int, np.integer)) or self.max_boxes < 1):
+            raise OptionsError(f"max_boxes must be a whole number >= 1 (or None for no limit), got {self.max_boxes!r}")
         return self
 
 
@@ -87,6 +99,7 @@ class _Spec:
         A = np.vstack([p.A for p in polys]) if polys else np.zeros((0, m))
         b = np.concatenate([p.b for p in polys]) if polys else np.zeros(0)
         self.A, self.b = A, b
+        self.strict = np.concatenate([p.strict for p in polys]) if polys else np.zeros(0, dtype=bool)
         self.layers = margin_layers(net, A, b) if A.shape[0] else None
         sizes = [p.A.shape[0] for p in polys]
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
@@ -98,12 +111,15 @@ class _Spec:
         self.trivial = "safe" if not polys else "violated" if min(sizes) == 0 else None
 
     def classify(self, margin_lower, margin_upper):
-        """Per box: (safe, violated) masks from the margin bounds."""
+        """Per box: (safe, violated) masks from the margin bounds. A closed row (``m <= 0`` unsafe) is
+        excluded by ``lower > 0`` and holds by ``upper <= 0``; a strict one (``m < 0`` unsafe) by
+        ``lower >= 0`` and ``upper < 0``."""
         n = margin_lower.shape[0]
         if not self.groups:
             return np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
-        proved = (margin_lower > 0).astype(float) @ self.member  # rows proved positive per alternative
-        open_ = (margin_upper > 0).astype(float) @ self.member  # rows not proved <= 0 per alternative
+        s = self.strict
+        proved = np.where(s, margin_lower >= 0, margin_lower > 0).astype(float) @ self.member  # rows excluded
+        open_ = np.where(s, margin_upper >= 0, margin_upper > 0).astype(float) @ self.member  # rows not proved
         safe = np.all(proved > 0, axis=1)
         violated = np.any(open_ == 0, axis=1) & ~safe
         return safe, violated
@@ -115,16 +131,6 @@ def _select(info, mask):
     for key, value in info.items():
         out[key] = [(a[mask], b[mask]) for a, b in value] if key == "pre" else value[mask]
     return out
-
-
-def _stack(chunks, dim):
-    if not chunks:
-        return np.empty((0, dim)), np.empty((0, dim))
-    return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
-
-
-def _volumes(lower, upper, dims):
-    return np.prod((upper - lower)[:, dims], axis=1)
 
 
 def verify(net, prop: Property, options: VerifyOptions | None = None, progress=None, **overrides) -> Result:
@@ -149,48 +155,67 @@ class _Search:
         self.rng = np.random.default_rng(opts.seed)
         los = np.array([b.lower for b in prop.domain])
         his = np.array([b.upper for b in prop.domain])
-        widths = his - los
-        self.dims = np.flatnonzero(np.any(widths > 0, axis=0))
-        if np.any(widths[:, self.dims] == 0):
-            raise PropertyError(f"property {prop.name!r}: its input boxes fix different inputs")
-        span = his.max(axis=0) - los.min(axis=0)
+        with np.errstate(over="ignore"):
+            widths = his - los
+        dims = np.flatnonzero(np.any(widths > 0, axis=0))
+        if np.any(widths[:, dims] == 0):
+            fixed = sorted({int(i) for i in dims if np.any(widths[:, i] == 0)})
+            raise PropertyError(f"property {prop.name!r}: its input boxes fix different inputs ({fixed} are "
+                                "fixed in some boxes only); give every box the same fixed inputs")
+        los, his = disjoint(los, his, dims, f"property {prop.name!r}")
+        self.domain = (los, his)  # disjoint pieces of the union of the property's boxes
+        volume = Domain(los, his)
+        span, _ = sides(los.min(axis=0), his.max(axis=0))  # the bounding box's sides, for split heuristics
         self.scale = np.where(span > 0, span, 1.0)
-        self.domain_volume = float(_volumes(los, his, self.dims).sum())
+        self.ledger = Ledger(volume, net.n_inputs, self.rng, opts.keep_boxes, opts.complete)
         if opts.complete and self.spec.layers is not None:
             require_supported(self.spec.layers)
-        self.exact_volume = 0.0  # the part of safe_volume proved by the exact check
-        self.exact_boxes = 0
         # each waiting box carries the bounds its parent proved (nnverify.prior), within a memory budget
         self.prior = Prior(self.spec.layers, net.n_inputs) if self.spec.layers is not None else None
         width = self.prior.width if self.prior is not None else 0
         cap = opts.max_frontier if width == 0 else min(opts.max_frontier, max(PRIOR_BYTES // (4 * width), 1024))
         self.frontier = Frontier(net.n_inputs, cap, width)
         self.frontier.push(los, his, 0, None if self.prior is None else self.prior.root(los.shape[0]))
-        self.domain = (los, his)
+        self.box_bytes = _box_bytes(self.spec.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width
         self.attack_seconds = 0.0
-        self.safe_volume = 0.0
-        self.violated_volume = 0.0
-        self.leaves = []  # unknown boxes that cannot be split further
-        self.kept = {"safe": [], "violated": []}
         self.boxes = 0
         self.cex = None
+        self.exact_tries = 16  # candidates that floating point cannot confirm, decided exactly (nnverify.exact)
         self.start = time.perf_counter()
 
     # ---- points ----
+    def in_domain(self, x):
+        """Per row of ``x``: a finite point of one of the domain's boxes."""
+        ok = np.zeros(x.shape[0], dtype=bool)
+        for b in self.prop.domain:
+            ok |= np.all((x >= b.lower) & (x <= b.upper), axis=1)
+        return ok & np.all(np.isfinite(x), axis=1)
+
     def confirm(self, x):
         """Keep the first point of ``x`` (n, d) that provably violates, as the counterexample."""
         if self.cex is not None or x.shape[0] == 0 or self.spec.trivial == "safe":
             return
+        x = x[self.in_domain(x)]
         y = forward(self.net, x)
-        hit = np.flatnonzero(self.prop.violates(y))
+        hit = np.flatnonzero(self.prop.violates(y) & np.all(np.isfinite(y), axis=1))
         if hit.size == 0:
             return
         pts = x[hit[:64]]
         if self.spec.trivial == "violated":
-            sure = np.ones(pts.shape[0], dtype=bool)
-        else:  # the float forward pass is not proof: a sound bound on the point box must agree
-            _, sure = self.spec.classify(*interval_bounds(self.spec.layers, pts, pts))
-        ok = np.flatnonzero(sure)
+            ok = np.arange(pts.shape[0])
+        else:  # the float forward pass is not proof: a sound bound on the point box must agree,
+            _, sure = self.spec.classify(*get_method("interval")(self.spec.layers, pts, pts))
+            ok = np.flatnonzero(sure)
+            small = exact.supported(self.net.layers, exact.CONFIRM_PARAMS)
+            if ok.size and small:  # and, for a small network, the exact evaluation too
+                ok = ok[:1] if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, pts[ok[0]])) else ok[:0]
+            elif not ok.size and self.exact_tries > 0 and exact.supported(self.net.layers):
+                # floating point cannot tell (a tie): decide a few candidates exactly
+                for k in range(min(pts.shape[0], 4)):
+                    self.exact_tries -= 1
+                    if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, pts[k])):
+                        ok = np.array([k])
+                        break
         if ok.size:
             i = hit[ok[0]]
             self.cex = Counterexample(x[i].copy(), y[i].copy())
@@ -203,7 +228,7 @@ class _Search:
             score = margins[:, rows].max(axis=1)
             pick = np.argsort(score)[:k]
             lo, hi = lower[pick], upper[pick]
-            x, v = descend(self.spec.layers, rows, 0.5 * (lo + hi), lo, hi, steps)
+            x, v = descend(self.spec.layers, rows, midpoint(lo, hi), lo, hi, steps, deadline=self.deadline(0.05))
             self.confirm(x[v <= 0])
             if self.cex is not None:
                 return
@@ -217,8 +242,26 @@ class _Search:
 
     def attack(self, lower, upper, starts: int = 64):
         """Projected gradient descent from ``starts`` points of one box; a violation found is confirmed."""
-        x, v = pgd(self.spec.layers, self.spec.groups, lower, upper, self.rng, starts=starts)
+        x, v = pgd(self.spec.layers, self.spec.groups, lower, upper, self.rng, starts=starts,
+                   deadline=self.deadline(0.05))
         self.confirm(x[v <= 0])
+
+    def deadline(self, share, least: float = 0.01):
+        """When a falsification step should stop: ``share`` of the timeout from now, at least ``least``
+        seconds (None: no timeout)."""
+        if self.opts.timeout is None:
+            return None
+        return time.perf_counter() + max(share * self.opts.timeout, least)
+
+    def evaluate(self, pts, deadline, chunk: int = 256):
+        """The points of ``pts`` evaluated before ``deadline`` (at least one chunk), and which violate."""
+        hits = []
+        for s in range(0, pts.shape[0], chunk):
+            if hits and deadline is not None and time.perf_counter() > deadline:
+                break
+            hits.append(self.prop.violates(forward(self.net, pts[s:s + chunk])))
+        hits = np.concatenate(hits) if hits else np.zeros(0, dtype=bool)
+        return pts[:hits.size], hits
 
     def alternative_hit(self, y):
         """Per output row of ``y``: the first unsafe alternative it lies in, or -1."""
@@ -228,17 +271,14 @@ class _Search:
         return hit
 
     def sample_boxes(self, lower, upper, per_box):
-        pts = [0.5 * (lower + upper)]
+        pts = [midpoint(lower, upper)]
         for _ in range(per_box):
-            pts.append(lower + self.rng.random(lower.shape) * (upper - lower))
+            pts.append(uniform(lower, upper, self.rng.random(lower.shape)))
         return np.concatenate(pts)
 
     # ---- the search ----
     def elapsed(self):
         return time.perf_counter() - self.start
-
-    def unknown_volume_estimate(self):
-        return max(self.domain_volume - self.safe_volume - self.violated_volume, 0.0)
 
     def stop_reason(self):
         o = self.opts
@@ -246,7 +286,7 @@ class _Search:
             return "decided"
         if o.decide and self.cex is not None:
             return "decided"
-        if not o.decide and o.precision > 0 and self.unknown_volume_estimate() <= o.precision * self.domain_volume:
+        if not o.decide and o.precision > 0 and self.ledger.unknown_share() <= o.precision:
             return "precision"
         if o.timeout is not None and self.elapsed() >= o.timeout:
             return "timeout"
@@ -255,20 +295,21 @@ class _Search:
         return None
 
     def run(self) -> Result:
-        with self.bound.limits():
+        # inf and NaN are expected at the edges (huge boxes) and handled: they prove nothing
+        with self.bound.limits(), np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
             return self._run()
 
     def _run(self) -> Result:
-        dom = self.frontier.arrays()
-        self.confirm(self.sample_boxes(dom[0], dom[1], max(1, 256 // dom[0].shape[0])))
-        if self.cex is None and self.spec.layers is not None:  # falsify before bisecting
-            for lo, hi in zip(*dom):
-                self.attack(lo, hi)
-                if self.cex is not None:
-                    break
         reason, inflight = None, None
-        batch = min(self.opts.batch_size, 256)
         try:
+            dom = self.frontier.arrays()
+            self.confirm(self.sample_boxes(dom[0], dom[1], max(1, 256 // dom[0].shape[0])))
+            if self.cex is None and self.spec.layers is not None:  # falsify before bisecting
+                for lo, hi in zip(*dom):
+                    self.attack(lo, hi)
+                    if self.cex is not None or self.stop_reason() == "timeout":
+                        break
+            batch = self.memory_batch(min(self.opts.batch_size, 256))
             while (reason := self.stop_reason()) is None:
                 inflight = self.frontier.pop(batch)
                 t0 = time.perf_counter()
@@ -276,14 +317,24 @@ class _Search:
                 batch = self.next_batch(inflight[0].shape[0], time.perf_counter() - t0)
                 inflight = None
                 if self.progress is not None:
-                    self.progress(1.0 - self.unknown_volume_estimate() / self.domain_volume, self.boxes, self.elapsed())
+                    self.progress(1.0 - self.ledger.unknown_share(), self.boxes, self.elapsed())
         except KeyboardInterrupt:
             reason = "interrupted"
             if inflight is not None:  # counted as unknown again: conservative even if half committed
                 self.frontier.push(*inflight)
-        if reason == "decided" and self.leaves:
+        if reason == "decided" and self.ledger.n_leaves:
             reason = "max_depth"
-        return self.finish(reason)
+        pts = self.ledger.estimate_points(self.frontier.arrays(), self.opts.samples)
+        hits = None
+        if pts is not None:
+            pts, hits = self.evaluate(pts, self.deadline(0.05, least=0.25))
+            self.confirm(pts[hits])  # a violating sample is a counterexample too, once confirmed
+        return self.ledger.finish(self.prop, self.frontier.arrays(), self.cex, self.boxes, self.elapsed(), reason,
+                                  self.opts.method, self.opts.split, hits)
+
+    def memory_batch(self, n):
+        """At most ``n`` boxes, and no more than BATCH_BYTES of bounds."""
+        return int(max(1, min(n, BATCH_BYTES // max(self.box_bytes, 1))))
 
     def next_batch(self, n, seconds, target: float = 1.0):
         """The next batch size: about ``target`` seconds of work (the cost per box varies with the boxes
@@ -292,20 +343,17 @@ class _Search:
         allowed = target
         if self.opts.timeout is not None:
             allowed = min(allowed, max(self.opts.timeout - self.elapsed(), 0.0))
-        return int(min(self.opts.batch_size, max(16, allowed / per_box)))
+        return self.memory_batch(min(self.opts.batch_size, max(16, allowed / per_box)))
 
     def step(self, lower, upper, depth, known):
         spec, opts = self.spec, self.opts
         self.boxes += lower.shape[0]
         if spec.trivial is not None:
-            total = float(_volumes(lower, upper, self.dims).sum())
-            if opts.keep_boxes:
-                self.kept[spec.trivial].append((lower, upper))
             if spec.trivial == "safe":
-                self.safe_volume += total
+                self.ledger.add_safe(lower, upper)
             else:
-                self.confirm(0.5 * (lower[:1] + upper[:1]))
-                self.violated_volume += total
+                self.confirm(midpoint(lower[:1], upper[:1]))
+                self.ledger.add_violated(lower, upper)
             return
         # in decide mode only proofs of safety need tight bounds: a violation is decided by a point
         m_lo, m_hi, info = self.bound(spec.layers, lower, upper, keep=True, upper_needed=not opts.decide,
@@ -313,31 +361,37 @@ class _Search:
         safe, violated = spec.classify(m_lo, m_hi)
         unknown = ~(safe | violated)
         if self.cex is None and violated.any():
-            self.confirm(0.5 * (lower[violated][:1] + upper[violated][:1]))
+            self.confirm(midpoint(lower[violated][:1], upper[violated][:1]))
         u_lo, u_hi, u_depth = lower[unknown], upper[unknown], depth[unknown]
         children = None
         if u_lo.shape[0]:
-            centres = 0.5 * (u_lo + u_hi)
+            centres = midpoint(u_lo, u_hi)
             y = forward(self.net, centres)
             hit = self.alternative_hit(y)
             if self.cex is None:
-                randoms = u_lo + self.rng.random(u_lo.shape) * (u_hi - u_lo)
+                randoms = uniform(u_lo, u_hi, self.rng.random(u_lo.shape))
                 self.confirm(np.concatenate([centres[hit >= 0], randoms]))
             if self.cex is None:
-                self.falsify(u_lo, u_hi, y @ spec.A.T - spec.b)
+                with np.errstate(invalid="ignore", over="ignore"):
+                    self.falsify(u_lo, u_hi, np.nan_to_num(y @ spec.A.T - spec.b, nan=np.inf))
             if not unknown.all():
                 info = _select(info, unknown)
             targets = target_rows(m_lo[unknown], m_hi[unknown], spec.groups, hit)
             dims = self.split(spec.layers, u_lo, u_hi, self.scale, targets, info)
             rows = np.arange(u_lo.shape[0])
-            mid = 0.5 * (u_lo[rows, dims] + u_hi[rows, dims])
+            mid = midpoint(u_lo[rows, dims], u_hi[rows, dims])
             can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
-            if not can.all():
+            leaf = ~can
+            if leaf.any() and exact.supported(self.net.layers):  # a single point is decided exactly
+                point = leaf & np.all(u_lo == u_hi, axis=1)
+                if point.any():
+                    self.decide_points(u_lo[point])
+                    leaf &= ~point
+            if leaf.any():
                 if opts.complete:
-                    self.exact(u_lo[~can], u_hi[~can], _select(info, ~can), m_lo[unknown][~can],
-                               m_hi[unknown][~can])
+                    self.exact(u_lo[leaf], u_hi[leaf], _select(info, leaf), m_lo[unknown][leaf], m_hi[unknown][leaf])
                 else:
-                    self.leaves.append((u_lo[~can], u_hi[~can]))
+                    self.ledger.add_leaves(u_lo[leaf], u_hi[leaf])
             if can.any():
                 r, d, mv = rows[can], dims[can], mid[can]
                 left_hi, right_lo = u_hi[can].copy(), u_lo[can].copy()
@@ -347,13 +401,20 @@ class _Search:
                 children = (np.concatenate([u_lo[can], right_lo]), np.concatenate([left_hi, u_hi[can]]),
                             np.concatenate([u_depth[can] + 1, u_depth[can] + 1]), np.concatenate([handed, handed]))
         # commit
-        if opts.keep_boxes:
-            self.kept["safe"].append((lower[safe], upper[safe]))
-            self.kept["violated"].append((lower[violated], upper[violated]))
         if children is not None:
             self.frontier.push(*children)
-        self.safe_volume += float(_volumes(lower[safe], upper[safe], self.dims).sum())
-        self.violated_volume += float(_volumes(lower[violated], upper[violated], self.dims).sum())
+        self.ledger.add_safe(lower[safe], upper[safe])
+        self.ledger.add_violated(lower[violated], upper[violated])
+
+    def decide_points(self, x):
+        """Boxes that are single points, decided in exact rational arithmetic (:mod:`nnverify.exact`)."""
+        for k in range(x.shape[0]):
+            if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, x[k])):
+                self.ledger.add_violated(x[k:k + 1], x[k:k + 1])
+                if self.cex is None:
+                    self.cex = Counterexample(x[k].copy(), forward(self.net, x[k]))
+            else:
+                self.ledger.add_safe(x[k:k + 1], x[k:k + 1])
 
     def exact(self, lower, upper, info, m_lo, m_hi):
         """Decide boxes that cannot be split any further with the MILP of :mod:`nnverify.milp`: a safe box
@@ -366,72 +427,24 @@ class _Search:
                 left.append(i)
                 continue
             pre = [(a[i], b[i]) for a, b in info["pre"]]
-            bound = float(max(np.max(np.abs(m_lo[i])), np.max(np.abs(m_hi[i]))))
-            status, x = decide_box(self.spec.layers, lower[i], upper[i], pre, self.spec.groups, bound, remaining)
-            self.exact_boxes += 1
+            status, x = decide_box(self.spec.layers, lower[i], upper[i], pre, self.spec.groups, (m_lo[i], m_hi[i]),
+                                   remaining)
+            self.ledger.exact_boxes += 1
             if status == "safe":
-                vol = float(_volumes(lower[i:i + 1], upper[i:i + 1], self.dims).sum())
-                self.safe_volume += vol
-                self.exact_volume += vol
-                if self.opts.keep_boxes:
-                    self.kept["safe"].append((lower[i:i + 1], upper[i:i + 1]))
+                self.ledger.add_safe(lower[i:i + 1], upper[i:i + 1], exact=True)
                 continue
             if status == "violated":
                 self.confirm(x[None, :])
             left.append(i)
         if left:
-            self.leaves.append((lower[left], upper[left]))
+            self.ledger.add_leaves(lower[left], upper[left])
 
-    def finish(self, reason) -> Result:
-        u_lo, u_hi = _stack([self.frontier.arrays()] + self.leaves, self.net.n_inputs)
-        u_vol = _volumes(u_lo, u_hi, self.dims)
-        unknown_volume = float(u_vol.sum())
-        n_unknown = u_lo.shape[0]
-        dom = self.domain_volume
-        lower = self.violated_volume / dom * (1 - 1e-12)
-        upper = min(1.0, (self.violated_volume + unknown_volume) / dom * (1 + 1e-12))
-        estimate, ci = lower, (lower, lower)
-        if n_unknown == 0:
-            upper = lower = self.violated_volume / dom if self.violated_volume else 0.0
-            lower, upper = min(lower, 1.0), min(upper, 1.0)
-            estimate, ci = lower, (lower, upper)
-        elif self.opts.samples:
-            estimate, ci, pts = self._estimate(u_lo, u_hi, u_vol, lower, unknown_volume / dom)
-            self.confirm(pts)
-        if self.cex is not None:
-            status = Status.VIOLATED
-        elif n_unknown == 0 and self.violated_volume == 0:
-            status = Status.VERIFIED
-        else:
-            status = Status.UNKNOWN
-        if status is Status.VERIFIED:
-            lower = upper = estimate = 0.0
-            ci = (0.0, 0.0)
-        rate = ViolationRate(lower, upper, min(max(estimate, lower), upper),
-                             (max(ci[0], lower), min(ci[1], upper)))
-        volumes = {"domain": dom, "safe": self.safe_volume, "violated": self.violated_volume,
-                   "unknown": unknown_volume, "unknown_boxes": int(n_unknown)}
-        if self.opts.complete:
-            volumes.update(exact_safe=self.exact_volume, exact_boxes=self.exact_boxes)
-        regions = None
-        if self.opts.keep_boxes:
-            regions = {k: _stack(v, self.net.n_inputs) for k, v in self.kept.items()}
-            regions["unknown"] = (u_lo, u_hi)
-        return Result(self.prop, status, rate, self.cex, self.boxes, self.elapsed(), reason, volumes,
-                      self.opts.method, self.opts.split, regions)
 
-    def _estimate(self, u_lo, u_hi, u_vol, lower, gap):
-        """Uniform samples over the unknown boxes: lower + gap * (Wilson 95% interval of the hit rate)."""
-        n = self.opts.samples
-        total = u_vol.sum()
-        if total > 0:
-            idx = self.rng.choice(u_lo.shape[0], size=n, p=u_vol / total)
-        else:
-            idx = self.rng.integers(0, u_lo.shape[0], size=n)
-        pts = u_lo[idx] + self.rng.random((n, u_lo.shape[1])) * (u_hi[idx] - u_lo[idx])
-        hits = int(self.prop.violates(forward(self.net, pts)).sum())
-        p = hits / n
-        z = 1.959963984540054
-        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-        half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-        return lower + gap * p, (lower + gap * max(centre - half, 0.0), lower + gap * min(centre + half, 1.0)), pts
+def _box_bytes(layers, d, method):
+    """About the memory one box's bounds take in a batch (the method's largest temporaries)."""
+    if layers is None:
+        return 0
+    widest = max(layer.out_size for layer in layers if isinstance(layer, Dense))
+    widest = max(widest, d)
+    per_unit = 8 * 8 if method == "interval" else 8 * 8 * (d + 1)
+    return per_unit * widest * 2

@@ -41,6 +41,17 @@ def up(x):
     return np.nextafter(x, np.inf)
 
 
+def valid(lower, upper):
+    """``(lower, upper)`` with every end that cannot be a bound of a real value made infinite: a lower
+    end that is NaN or ``+inf``, an upper end that is NaN or ``-inf``. Such ends come from overflow
+    (a sum whose terms overflow, ``inf - inf``, or a fused multiply-add that turns ``inf + (-huge)``
+    into ``inf`` while the exact sum is negative), and they say nothing about the sign of the value."""
+    with np.errstate(invalid="ignore"):
+        lower = np.where(np.isnan(lower) | (lower == np.inf), -np.inf, lower)
+        upper = np.where(np.isnan(upper) | (upper == -np.inf), np.inf, upper)
+    return lower, upper
+
+
 def widen(lower, upper, rel: float):
     """Widen ``[lower, upper]`` by a relative error ``rel`` of each end plus the smallest normal."""
     lower = down(lower - (np.abs(lower) * rel + TINY))

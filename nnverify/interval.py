@@ -19,7 +19,7 @@ All functions take and return batches: ``lower`` and ``upper`` of shape (n, size
 
 import numpy as np
 
-from nnverify.fparith import ETA, SLACK, U, down, gamma, up, widen
+from nnverify.fparith import ETA, SLACK, U, down, gamma, up, valid, widen
 from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
 
 
@@ -28,11 +28,15 @@ def dense_slack(layer: Dense):
 
     With ``R = rowsum|W| * max|x| + |b|``, the rounding of ``c``, ``r``, the two products, ``yr + s``
     and ``yc -+ t`` together stay below ``(2 gamma(k+1) + 10u) R`` plus the layer's own error terms and
-    ``(2k + 4)`` underflows; ``SLACK`` covers the rounding of computing the slack itself.
+    ``(2k + 4)`` underflows, plus ``ETA * max|x|`` where ``g * rowsum`` itself underflows and ``ETA *
+    rowsum`` for halving subnormal ends; ``SLACK`` covers the rounding of computing the slack itself.
     """
     g = 2 * gamma(layer.in_size + 1) + 10 * U
-    p = (g * layer.row_sums + layer.w_err) * SLACK
-    q = (g * np.abs(layer.b) + layer.b_err) * SLACK + (2 * layer.in_size + 4) * ETA
+    # + ETA: g * row_sums underflows when the weights are subnormal, while the products it stands for
+    # (weights times inputs up to 1e300) are normal numbers with rounding errors of their own
+    p = (g * layer.row_sums + layer.w_err) * SLACK + ETA
+    # ETA * row_sums: the halving of the centre and radius may lose ETA / 2 per input (subnormal ends)
+    q = (g * np.abs(layer.b) + layer.b_err) * SLACK + (2 * layer.in_size + 4) * ETA + ETA * layer.row_sums
     return p, q
 
 
@@ -49,7 +53,7 @@ def _ibp_dense(layer: Dense, lower, upper):
     t += big * p + q
     hi = yc + t
     yc -= t
-    return yc, hi
+    return valid(yc, hi)
 
 
 def _ibp_relu(layer: ReLU, lower, upper):
@@ -60,7 +64,7 @@ def _ibp_leaky_relu(layer: LeakyReLU, lower, upper):
     a = layer.alpha
     lo = np.where(lower >= 0, lower, down(a * lower))
     hi = np.where(upper >= 0, upper, up(a * upper))
-    return lo, hi
+    return valid(lo, hi)
 
 
 def _ibp_tanh(layer: Tanh, lower, upper):
@@ -93,7 +97,7 @@ def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool
     pre = []
     for k, layer in enumerate(layers):
         if prior is not None and prior[k] is not None:
-            lower, upper = np.maximum(lower, prior[k][0]), np.minimum(upper, prior[k][1])
+            lower, upper = np.fmax(lower, prior[k][0]), np.fmin(upper, prior[k][1])
         if keep:
             pre.append((lower, upper))
         lower, upper = IBP[type(layer)](layer, lower, upper)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.fparith import ETA, SLACK, U, gamma
+from nnverify.fparith import ETA, SLACK, U, gamma, valid
 from nnverify.interval import IBP, _ibp_dense
 from nnverify.network import Dense, ReLU, Sigmoid, Tanh
 from nnverify.relax import relu_slopes, smooth_lines
@@ -49,7 +49,8 @@ def _concretize(F, A, c, r, xa, lower: bool):
     rad = np.einsum("ndm,nd->nm", np.abs(coef), r)
     d = c.shape[1]
     # rounding of the box's c and r (2u), of both sums (gamma), and of the three final operations
-    err = (2 * gamma(d + 2) + 12 * U) * A * xa * SLACK + (2 * d + 4) * ETA
+    # (+ 2 ETA A: the halving of subnormal box ends, times the coefficients)
+    err = (2 * gamma(d + 2) + 12 * U) * A * xa * SLACK + (2 * d + 4) * ETA + 2 * ETA * A
     return val - rad - err if lower else val + rad + err
 
 
@@ -75,14 +76,18 @@ def _lin_dense(layer: Dense, s: _State, box):
     spread = ((s.Al + s.Au) @ layer.abs_W.T + np.abs(layer.b)) * grow
     zmax = np.maximum(np.abs(s.lo), np.abs(s.hi)).max(axis=1, keepdims=True)
     own = layer.w_err * zmax + layer.b_err  # the layer's own (fusion) error terms
-    extra = (g * spread * xa + own) * SLACK + (2 * k + 4) * ETA
+    # an entry of the new coefficients may lose (2k + 4) ETA to underflow, which costs that times
+    # |x_i| <= xa on each of the d + 1 rows (the constant row included; xa >= 1)
+    # (and the halving (Lu +- Ll) / 2 may lose ETA / 2 per entry, times |W|, where half_W is not used)
+    extra = (g * spread * xa + own) * SLACK + ((2 * k + 4) + layer.row_sums) * ETA * d1 * xa
     Wp, Wn = np.maximum(layer.W, 0.0), np.minimum(layer.W, 0.0)
     el = (s.el @ Wp.T - s.eu @ Wn.T) * grow + extra
     eu = (s.eu @ Wp.T - s.el @ Wn.T) * grow + extra
     lo = _concretize(Ll, spread, c, r, xa, True) - el * SLACK  # SLACK (> 1 + 4u) covers this rounding
     hi = _concretize(Lu, spread, c, r, xa, False) + eu * SLACK
+    lo, hi = valid(lo, hi)  # an overflow proves nothing: then the interval bounds below decide
     ibp_lo, ibp_hi = _ibp_dense(layer, s.lo, s.hi)
-    return _State(Ll, Lu, el, eu, np.maximum(lo, ibp_lo), np.minimum(hi, ibp_hi), spread, spread)
+    return _State(Ll, Lu, el, eu, np.fmax(lo, ibp_lo), np.fmin(hi, ibp_hi), spread, spread)
 
 
 def _lin_relu(layer: ReLU, s: _State, box):
@@ -96,7 +101,8 @@ def _lin_relu(layer: ReLU, s: _State, box):
     keep_lower = low_slope > 0
     Ll = s.Ll * keep_lower[:, None, :]
     Au = (s.Au * up_scale + np.abs(shift)) * (1 + 4 * U)
-    round_err = np.where(mid, 3 * U * Au * xa * SLACK + ETA, 0.0)
+    d1 = s.Lu.shape[1]
+    round_err = np.where(mid, 3 * U * Au * xa * SLACK + 2 * ETA * d1 * xa, 0.0)  # ETA: underflow, per row
     eu = np.where(on, s.eu, up_scale * s.eu * (1 + 2 * U) + round_err)
     el = np.where(keep_lower, s.el, 0.0)
     return _State(Ll, Lu, el, eu, np.maximum(lo, 0.0), np.maximum(hi, 0.0), np.where(keep_lower, s.Al, 0.0), Au)
@@ -115,8 +121,9 @@ def _lin_smooth(layer, s: _State, box):
     Al = (s.Al * lam + np.abs(a_lo)) * (1 + 4 * U)
     Au = (s.Au * lam + np.abs(a_hi)) * (1 + 4 * U)
     # rounding of the scaled coefficients and of the shifted constants, as function values on the box
-    el = lam * s.el * (1 + 2 * U) + 3 * U * Al * xa * SLACK + ETA
-    eu = lam * s.eu * (1 + 2 * U) + 3 * U * Au * xa * SLACK + ETA
+    tiny = 2 * ETA * s.Ll.shape[1] * xa  # underflow of each scaled coefficient, times |x_i| <= xa
+    el = lam * s.el * (1 + 2 * U) + 3 * U * Al * xa * SLACK + tiny
+    eu = lam * s.eu * (1 + 2 * U) + 3 * U * Au * xa * SLACK + tiny
     lo, hi = IBP[type(layer)](layer, s.lo, s.hi)
     return _State(Ll, Lu, el, eu, lo, hi, Al, Au)
 
@@ -156,7 +163,7 @@ def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool =
     pre = []
     for k, layer in enumerate(layers):
         if prior is not None and prior[k] is not None:
-            s.lo, s.hi = np.maximum(s.lo, prior[k][0]), np.minimum(s.hi, prior[k][1])
+            s.lo, s.hi = np.fmax(s.lo, prior[k][0]), np.fmin(s.hi, prior[k][1])
         if keep:
             pre.append((s.lo, s.hi))
         s = LINEAR.get(type(layer), _lin_constant)(layer, s, box)

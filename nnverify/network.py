@@ -15,6 +15,8 @@ import numpy as np
 from nnverify.errors import ModelError
 from nnverify.fparith import ETA, SLACK, gamma
 
+FORWARD_BYTES = 32 << 20  # memory for one layer's values in one chunk of a forward pass
+
 
 @dataclass(frozen=True, eq=False)
 class Dense:
@@ -160,7 +162,12 @@ class Network:
 def forward(net: Network, x) -> np.ndarray:
     """The plain float64 forward pass of a batch ``x`` of shape (n, n_inputs) (or one point)."""
     x = np.asarray(x, dtype=np.float64)
-    h = forward_layers(net.layers, np.atleast_2d(x))[-1]
+    rows = np.atleast_2d(x)
+    step = max(1, FORWARD_BYTES // (8 * max(net.sizes)))  # rows per chunk: memory stays bounded
+    if rows.shape[0] <= step:
+        h = forward_layers(net.layers, rows)[-1]
+    else:
+        h = np.concatenate([forward_layers(net.layers, rows[s:s + step])[-1] for s in range(0, rows.shape[0], step)])
     return h[0] if x.ndim == 1 else h
 
 
@@ -169,20 +176,26 @@ def forward_layers(layers, x, keep: bool = False) -> list:
     output (``keep=True``, for back-propagation)."""
     acts = [x]
     h = x
-    for layer in layers:
-        if isinstance(layer, Dense):
-            h = h @ layer.W.T + layer.b
-        elif isinstance(layer, ReLU):
-            h = np.maximum(h, 0.0)
-        elif isinstance(layer, LeakyReLU):
-            h = np.where(h >= 0, h, layer.alpha * h)
-        elif isinstance(layer, Tanh):
-            h = np.tanh(h)
-        elif isinstance(layer, Sigmoid):
-            h = _sigmoid(h)
-        if keep:
-            acts.append(h)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow gives inf or NaN, which prove nothing
+        for layer in layers:
+            h = _apply(layer, h)
+            if keep:
+                acts.append(h)
     return acts if keep else [h]
+
+
+def _apply(layer, h):
+    if isinstance(layer, Dense):
+        return h @ layer.W.T + layer.b
+    if isinstance(layer, ReLU):
+        return np.maximum(h, 0.0)
+    if isinstance(layer, LeakyReLU):
+        return np.where(h >= 0, h, layer.alpha * h)
+    if isinstance(layer, Tanh):
+        return np.tanh(h)
+    if isinstance(layer, Sigmoid):
+        return _sigmoid(h)
+    raise TypeError(f"unknown layer {layer!r}")
 
 
 def _sigmoid(x):
@@ -217,7 +230,8 @@ def compose(first: Dense, second: Dense) -> Dense:
         + second.w_err * (np.abs(first.b) + first.b_err).max()
         + second.b_err
     )
-    w_err = w_err * SLACK + (0.0 if exact_product else (k + 2) * ETA)
+    # each entry of W may lose (k + 2) ETA to underflow; w_err bounds a row's error sum over the inputs
+    w_err = w_err * SLACK + (0.0 if exact_product else (k + 2) * ETA * first.in_size)
     b_err = b_err * SLACK + (k + 2) * ETA
     return Dense(W, b, w_err, b_err)
 

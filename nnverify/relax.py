@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.fparith import U, down, up, widen
+from nnverify.fparith import ETA, U, down, up, widen
 from nnverify.network import Sigmoid, Tanh, _sigmoid
 
 
@@ -23,9 +23,14 @@ def relu_slopes(lo, hi):
     or 1, ``up_slope`` is 1 (active), 0 (inactive) or ``u / (u - l)`` rounded up (unstable)."""
     on, off = lo >= 0, hi <= 0
     mid = ~(on | off)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(mid, hi / (hi - lo), 0.0) * (1 + 4 * U)  # >= u / (u - l): a valid upper line
-    up_slope = np.where(on, 1.0, s)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # >= u / (u - l) (the rounding of the difference and the division, an underflowing quotient
+        # included), and at most 1: any slope in [u / (u - l), 1] gives a valid upper line; where
+        # u - l overflows, 1
+        span = hi - lo
+        s = np.minimum(np.where(mid, hi / span, 0.0) * (1 + 8 * U) + 2 * ETA, 1.0)
+        s = np.where(np.isfinite(span) & np.isfinite(s), s, 1.0)
+    up_slope = np.where(on, 1.0, np.where(mid, s, 0.0))
     low_slope = np.where(on | (mid & (hi > -lo)), 1.0, 0.0)
     return mid, low_slope, up_slope
 

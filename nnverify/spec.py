@@ -3,11 +3,18 @@
 Every output condition, however it was written, is turned into one internal form: the **unsafe set**
 as a disjunction of conjunctions of linear constraints on the outputs ``y``::
 
-    unsafe = OR_k { y : A_k y <= b_k }
+    unsafe = OR_k { y : A_k y <= b_k }      (rows marked strict: A_k y < b_k)
 
 (the form VNN-LIB files state, and nnenum's ``Specification(mat, rhs)``). The condition *holds* at a
-point iff the point lies in no alternative. Constraints are closed (``<=``): a tie such as
-``y_j == y_i`` for ``y_j > y_i`` counts as a violation, which is the conservative reading for a proof.
+point iff the point lies in no alternative.
+
+Equality, decided once: comparisons between outputs are strict (``greater``: ``y_j > y_i``, so a tie
+``y_j == y_i`` violates it; ``argmax`` is the strict argmax; ``not_argmax`` needs another output
+strictly above), ``linear`` is strict (``a · y > b``), and ``range`` is closed (``c <= y <= d``: ``y ==
+c`` holds). So the unsafe sets of the first three are closed (``<=`` rows) and those of ``range`` open
+(strict ``<`` rows). VNN-LIB states the unsafe set itself: its ``<=`` atoms are closed rows and its
+``<`` atoms strict ones. The engine honours both kinds when it proves a box safe or violated and when
+it confirms a counterexample (exactly, in rational arithmetic, when floating point cannot tell a tie).
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ from itertools import product
 import numpy as np
 
 from nnverify.errors import PropertyError
+
+MAX_ALTERNATIVES = 100_000  #: alternatives of a property's unsafe set, however it is written (YAML, VNN-LIB)
 
 
 def _frozen(a) -> np.ndarray:
@@ -62,28 +71,45 @@ class Box:
 
 @dataclass(frozen=True, eq=False)
 class Polytope:
-    """The set ``{y : A y <= b}``; with no rows it is every ``y``."""
+    """The set ``{y : A y <= b}``, where the rows marked in ``strict`` are ``A y < b`` instead; with no
+    rows it is every ``y``."""
 
     A: np.ndarray
     b: np.ndarray
+    strict: np.ndarray = None
 
     def __post_init__(self):
         A, b = _frozen(self.A), _frozen(self.b).reshape(-1)
         if A.ndim != 2 or A.shape[0] != b.size:
             raise PropertyError(f"constraint matrix {A.shape} does not match {b.size} right-hand sides")
+        strict = np.zeros(b.size, dtype=bool) if self.strict is None else np.array(self.strict, dtype=bool).reshape(-1)
+        if strict.size != b.size:
+            raise PropertyError(f"{strict.size} strictness flags for {b.size} constraints")
+        strict.setflags(write=False)
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "b", b)
+        object.__setattr__(self, "strict", strict)
+
+    @classmethod
+    def meet(cls, polys) -> Polytope:
+        """The intersection of several polytopes: all their rows."""
+        return cls(np.vstack([p.A for p in polys]), np.concatenate([p.b for p in polys]),
+                   np.concatenate([p.strict for p in polys]))
 
     def contains(self, y) -> np.ndarray:
-        """For a batch ``y`` (n, m): True where every constraint holds."""
-        return np.all(np.atleast_2d(y) @ self.A.T <= self.b, axis=1)
+        """For a batch ``y`` (n, m): True where every constraint holds (in float64: a candidate only)."""
+        with np.errstate(over="ignore", invalid="ignore"):  # NaN compares False: not a violation
+            v = np.atleast_2d(y) @ self.A.T
+            return np.all(np.where(self.strict, v < self.b, v <= self.b), axis=1)
 
     def to_list(self) -> list:
-        return [{"a": [float(v) for v in row], "b": float(v)} for row, v in zip(self.A, self.b)]
+        return [{"a": [float(v) for v in row], "b": float(v), **({"strict": True} if s else {})}
+                for row, v, s in zip(self.A, self.b, self.strict)]
 
 
-def _poly(rows, rhs, m) -> Polytope:
-    return Polytope(np.array(rows, dtype=np.float64).reshape(-1, m), np.array(rhs, dtype=np.float64))
+def _poly(rows, rhs, m, strict=False) -> Polytope:
+    rhs = np.array(rhs, dtype=np.float64)
+    return Polytope(np.array(rows, dtype=np.float64).reshape(-1, m), rhs, np.full(rhs.size, strict))
 
 
 def _unit(m, i):
@@ -141,7 +167,8 @@ class NotArgmax:
 
 @dataclass(frozen=True)
 class InRange:
-    """``lo <= y[k] <= hi`` (either end may be None for a one-sided threshold)."""
+    """``lo <= y[k] <= hi``, closed: ``y[k] == lo`` holds (either end may be None for a one-sided
+    threshold)."""
 
     k: int
     lo: float = None
@@ -153,9 +180,9 @@ class InRange:
             raise PropertyError(f"a range on output {k} needs a min, a max or both")
         out = []
         if self.lo is not None:
-            out.append(_poly([_unit(m, k)], [self.lo], m))  # y_k <= lo (closed) violates y_k >= lo
+            out.append(_poly([_unit(m, k)], [self.lo], m, strict=True))  # y_k < lo violates y_k >= lo
         if self.hi is not None:
-            out.append(_poly([-_unit(m, k)], [-self.hi], m))
+            out.append(_poly([-_unit(m, k)], [-self.hi], m, strict=True))
         return tuple(out)
 
 
@@ -185,15 +212,24 @@ class All:
 
 @dataclass(frozen=True)
 class Any:
-    """At least one condition holds: the unsafe set is the intersection of theirs."""
+    """At least one condition holds: the unsafe set is the intersection of theirs.
+
+    The intersection of unions is a union with the product of their numbers of alternatives; above
+    :data:`MAX_ALTERNATIVES` (the cap the property readers share) it is refused before it is built."""
 
     conditions: tuple
 
     def unsafe(self, m):
         parts = [c.unsafe(m) for c in self.conditions]
+        count = 1
+        for part in parts:
+            count *= len(part)
+        if count > MAX_ALTERNATIVES:
+            raise PropertyError(f"an 'any' of {len(parts)} conditions has {count} alternatives in its unsafe set "
+                                f"(the product of theirs), more than {MAX_ALTERNATIVES}")
         out = []
         for combo in product(*parts):
-            out.append(Polytope(np.vstack([p.A for p in combo]), np.concatenate([p.b for p in combo])))
+            out.append(Polytope.meet(combo))
         return tuple(out)
 
 

@@ -54,8 +54,8 @@ def test_boxes_are_sound_and_volumes_add_up(seed, method):
     prop = Property.of("p", Box(lo, lo + 1.5), NotArgmax(int(rng.integers(3))), 3)
     r = verify(net, prop, method=method, keep_boxes=True, max_boxes=6000, precision=0.0, timeout=None)
     v = r.volumes
-    assert v["safe"] + v["violated"] + v["unknown"] == pytest.approx(v["domain"], rel=1e-9)
-    assert r.violation_rate.lower == pytest.approx(v["violated"] / v["domain"], rel=1e-9, abs=1e-15)
+    assert v["safe"] + v["violated"] + v["unknown"] == pytest.approx(1.0, rel=1e-9)  # shares of the domain
+    assert r.violation_rate.lower == pytest.approx(v["violated"], rel=1e-9, abs=1e-15)
     for kind, expect in (("safe", False), ("violated", True)):
         blo, bhi = r.regions[kind]
         for i in range(0, blo.shape[0], max(1, blo.shape[0] // 40)):
@@ -93,7 +93,7 @@ def test_ctrl_c_returns_the_sound_partial_result():
     r = verify(net, prop, method="interval", batch_size=64, progress=progress)
     assert r.stop_reason == "interrupted" and r.status is Status.UNKNOWN
     v = r.volumes
-    assert v["safe"] + v["violated"] + v["unknown"] >= v["domain"] * (1 - 1e-9)
+    assert v["safe"] + v["violated"] + v["unknown"] >= 1 - 1e-9
     assert r.violation_rate.upper > 0
 
 
@@ -105,21 +105,22 @@ def test_zero_width_input_and_two_boxes_weigh_by_volume():
     # violated share: 0.5 of the first box (length 1) out of a domain of length 1 + 3
     assert r.violation_rate.lower == pytest.approx(0.125, abs=1e-9)
     assert r.violation_rate.upper == pytest.approx(0.125, abs=1e-9)
-    assert r.volumes["domain"] == pytest.approx(4.0)
+    assert r.volumes["violated"] == pytest.approx(0.125)
 
 
 def test_counterexample_needs_a_sound_confirmation():
     """Plain float64 says y = 1e16 + 1 - 1e16 = 0 violates y >= 0.5; the real value is 1.
 
     The float forward pass alone would report a false counterexample; a sound point bound does not
-    confirm it, so the status stays unknown (the bounds cannot prove the point safe either).
+    confirm it. The bounds cannot prove the point safe either; the exact (rational) evaluation of the
+    single point does.
     """
     net = Network((Dense([[1.0, 1.0, -1.0]], [0.0]),))
     x = [1e16, 1.0, 1e16]
     prop = Property.of("cancel", Box(x, x), InRange(0, lo=0.5), 1)
     assert prop.violates(net(np.array(x)))[0]  # what float64 believes
     r = verify(net, prop)
-    assert r.counterexample is None and r.status is Status.UNKNOWN
+    assert r.counterexample is None and r.status is Status.VERIFIED
 
 
 def test_tie_on_a_point_is_never_called_verified():

@@ -18,8 +18,7 @@ def _decide(net, prop, lo, hi):
     spec = _Spec(net, prop)
     m_lo, m_hi, info = get_method("linear")(spec.layers, lo[None, :], hi[None, :], keep=True)
     pre = [(a[0], b[0]) for a, b in info["pre"]]
-    bound = float(max(np.abs(m_lo).max(), np.abs(m_hi).max()))
-    return decide_box(spec.layers, lo, hi, pre, spec.groups, bound)
+    return decide_box(spec.layers, lo, hi, pre, spec.groups, (m_lo[0], m_hi[0]))
 
 
 def test_milp_agrees_with_brute_force_on_small_relu_nets():
@@ -80,3 +79,22 @@ def test_complete_mode_needs_a_relu_network():
     prop = Property.of("t", Box([0, 0], [1, 1]), Greater(0, 1), 2)
     with pytest.raises(OptionsError, match="Dense and ReLU"):
         verify(net, prop, complete=True)
+
+
+@pytest.mark.parametrize("gain", [1e5, 1e9])
+@pytest.mark.parametrize("offset", [0.3, 1e3])
+def test_milp_on_a_box_below_its_tolerances(offset, gain):
+    """A depth-64 leaf: a box 4.7e-10 wide, narrower than HiGHS's 1e-9 tolerances, whose top tenth
+    violates (the margin is -gain (x - t)). Unscaled, HiGHS called it safe; scaled to the unit box the
+    program finds the violating top."""
+    from nnverify.network import Dense, Network, ReLU
+
+    lo, hi = np.array([offset]), np.array([offset + 4.7e-10])
+    t = offset + 4.6e-10
+    net = Network([Dense([[gain], [-gain]], [-gain * t, gain * t]), ReLU(),
+                   Dense([[-1.0, 1.0], [0.0, 0.0]], [0.0, 0.0])])
+    prop = Property.of("p", Box(lo, hi), Greater(0, 1), 2)
+    status, x = _decide(net, prop, lo, hi)
+    assert status == "violated" and t <= x[0] <= hi[0]
+
+

@@ -1,0 +1,66 @@
+"""Exact evaluation of a piecewise-linear network at a point, in rational arithmetic.
+
+A float weight is a rational number, so a network of affine layers, ReLUs and LeakyReLUs has an exact
+rational output at a rational (float) input. The engine uses it to confirm counterexamples that a
+floating-point bound cannot: a tie (``y_j == y_i`` violates ``y_j > y_i``) has a point bound of
+``[-eps, eps]`` however tight the arithmetic. It applies only where the stored layers are the real
+ones (no fused layer with a rounding-error term) and the network is small enough to evaluate with
+Python fractions in a few milliseconds.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from nnverify.network import Dense, LeakyReLU, ReLU
+
+MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (about 4 us per parameter and point)
+CONFIRM_PARAMS = 20_000  # up to this size every counterexample is also confirmed exactly
+
+
+def supported(layers, max_params: int = MAX_PARAMS) -> bool:
+    """True when :func:`forward` can evaluate ``layers`` exactly (and they have at most ``max_params``)."""
+    params = 0
+    for layer in layers:
+        if isinstance(layer, Dense):
+            if not layer.exact:
+                return False
+            params += layer.W.size + layer.b.size
+        elif not isinstance(layer, (ReLU, LeakyReLU)):
+            return False
+    return params <= max_params
+
+
+def forward(layers, x) -> list:
+    """The exact output (a list of Fractions) of ``layers`` at the point ``x``."""
+    v = [Fraction(float(a)) for a in x]
+    for layer in layers:
+        if isinstance(layer, Dense):
+            v = [sum((Fraction(float(w)) * a for w, a in zip(row, v) if w and a), Fraction(float(b)))
+                 for row, b in zip(layer.W, layer.b)]
+        elif isinstance(layer, ReLU):
+            v = [a if a > 0 else Fraction(0) for a in v]
+        else:
+            alpha = Fraction(float(layer.alpha))
+            v = [a if a >= 0 else alpha * a for a in v]
+    return v
+
+
+def violates(polys, y) -> bool:
+    """True when the exact output ``y`` lies in one of the unsafe polytopes (strict rows strictly)."""
+    for p in polys:
+        ok = True
+        for row, b, strict in zip(p.A, p.b, p.strict):
+            value = sum((Fraction(float(a)) * v for a, v in zip(row, y) if a), Fraction(0)) - Fraction(float(b))
+            if not (value < 0 if strict else value <= 0):
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+def finite(x) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(x, dtype=np.float64))))

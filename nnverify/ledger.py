@@ -1,0 +1,179 @@
+"""The ledger of a search: what share of the domain is proved safe, proved violated or still unknown.
+
+It owns the volume accounting of :mod:`nnverify.volume` (shares of the domain, summed exactly) and
+turns it into the sound violation rate, the statistical estimate of the unknown part, and the
+:class:`~nnverify.result.Result`, checking the invariants every result must satisfy.
+
+Memory stays bounded however long a search runs: boxes left unknown at ``max_depth`` (leaves) are
+counted, not kept; a weighted reservoir of :data:`LEAF_SAMPLE` of them (Efraimidis and Spirakis'
+A-ES: each box drawn with a chance that grows with its share) serves the estimate. ``keep_boxes``
+is the one way to hold every box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnverify.result import Result, Status, ViolationRate
+from nnverify.volume import Domain, ExactSum, uniform
+
+LEAF_SAMPLE = 4096  # leaf boxes kept for the estimate of the unknown part
+
+
+class InvariantError(AssertionError):
+    """A result broke an invariant: a bug in nnverify, never an answer."""
+
+
+class Ledger:
+    def __init__(self, domain: Domain, n_inputs: int, rng, keep_boxes: bool = False, complete: bool = False):
+        self.domain, self.n_inputs, self.rng = domain, n_inputs, rng
+        self.keep_boxes, self.complete = keep_boxes, complete
+        self.safe, self.violated, self.leaves, self.exact = ExactSum(), ExactSum(), ExactSum(), ExactSum()
+        self.n_leaves = 0
+        self.n_violated_boxes = 0
+        self.n_safe_boxes = 0
+        self.floored = False  # some decided box's share was below 2^-1022 and counted as 0
+        self.exact_boxes = 0
+        self.sample = (np.empty((0, n_inputs)), np.empty((0, n_inputs)), np.empty(0), np.empty(0))
+        self.kept = {"safe": [], "violated": [], "leaves": []}
+
+    # ---- what the search reports ----
+    def add_safe(self, lower, upper, exact: bool = False):
+        shares = self._decided("safe", self.safe, lower, upper)
+        self.n_safe_boxes += lower.shape[0]
+        if exact and shares is not None:
+            self.exact.add_all(shares)
+
+    def add_violated(self, lower, upper):
+        self._decided("violated", self.violated, lower, upper)
+        self.n_violated_boxes += lower.shape[0]
+
+    def _decided(self, kind, total, lower, upper):
+        if lower.shape[0] == 0:
+            return None
+        shares = self.domain.shares(lower, upper)
+        total.add_all(shares)
+        self.floored |= bool(np.any(shares == 0))
+        if self.keep_boxes:
+            self.kept[kind].append((lower, upper))
+        return shares
+
+    def add_leaves(self, lower, upper):
+        """Boxes that stay unknown for good (they cannot be split further)."""
+        if lower.shape[0] == 0:
+            return
+        shares = self.domain.shares(lower, upper)
+        self.leaves.add_all(shares)
+        self.n_leaves += lower.shape[0]
+        if self.keep_boxes:
+            self.kept["leaves"].append((lower, upper))
+        with np.errstate(divide="ignore"):
+            keys = np.log(self.rng.random(shares.size)) / np.maximum(shares, 1e-300)
+        lo, hi, sh, ky = (np.concatenate([a, b]) for a, b in zip(self.sample, (lower, upper, shares, keys)))
+        if ky.size > LEAF_SAMPLE:
+            top = np.argpartition(-ky, LEAF_SAMPLE)[:LEAF_SAMPLE]
+            lo, hi, sh, ky = lo[top], hi[top], sh[top], ky[top]
+        self.sample = (lo, hi, sh, ky)
+
+    def unknown_share(self) -> float:
+        """About how much of the domain is neither proved safe nor violated (for the stop rule)."""
+        return max(1.0 - (self.safe.value + self.violated.value) / self.domain.total, 0.0)
+
+    # ---- the result ----
+    def estimate_points(self, frontier, n):
+        """``n`` uniform points of the unknown part (the boxes waiting in ``frontier`` and the leaves),
+        or None when nothing is unknown: the statistical estimate counts how many violate."""
+        f_lo, f_hi = frontier
+        if n == 0 or f_lo.shape[0] + self.n_leaves == 0:
+            return None
+        return self._points(f_lo, f_hi, self.domain.shares(f_lo, f_hi), n)
+
+    def finish(self, prop, frontier, cex, boxes, seconds, reason, method, split, hits=None):
+        """The Result; ``frontier`` holds the boxes still waiting, ``hits`` says which points of
+        :meth:`estimate_points` violate (None: no estimate)."""
+        f_lo, f_hi = frontier
+        f_share = self.domain.shares(f_lo, f_hi)
+        n_unknown = f_lo.shape[0] + self.n_leaves
+        decided = n_unknown == 0
+        if decided and self.n_safe_boxes == 0:
+            lower = upper = 1.0
+        else:  # V / (V + S) only when no decided share was floored to 0
+            lower, upper = self.domain.rates(self.violated.value, self.safe.value, decided and not self.floored)
+        estimate, ci = lower, (lower, upper)
+        if n_unknown and hits is not None and hits.size:
+            gap = upper - lower
+            p, (p_lo, p_hi) = hits.mean(), _wilson(int(hits.sum()), hits.size)
+            estimate, ci = lower + gap * p, (lower + gap * p_lo, lower + gap * p_hi)
+        elif n_unknown == 0:
+            ci = (lower, lower)
+        if cex is not None:
+            status = Status.VIOLATED
+        elif n_unknown == 0 and self.n_violated_boxes == 0:
+            status = Status.VERIFIED
+            lower = upper = estimate = 0.0
+            ci = (0.0, 0.0)
+        else:
+            status = Status.UNKNOWN
+        rate = ViolationRate(lower, upper, min(max(estimate, lower), upper),
+                             (max(ci[0], lower), min(ci[1], upper)))
+        total = self.domain.total
+        unknown = ExactSum()
+        unknown.add(self.leaves.value)
+        unknown.add_all(f_share)
+        shares = {"safe": self.safe.value / total, "violated": self.violated.value / total,
+                  "unknown": unknown.value / total, "unknown_boxes": int(n_unknown)}
+        if self.complete:
+            shares.update(exact_safe=self.exact.value / total, exact_boxes=self.exact_boxes)
+        regions = None
+        if self.keep_boxes:
+            regions = {k: _stack(self.kept[k], self.n_inputs) for k in ("safe", "violated")}
+            regions["unknown"] = _stack(self.kept["leaves"] + [(f_lo, f_hi)], self.n_inputs)
+        result = Result(prop, status, rate, cex, boxes, seconds, reason, shares, method, split, regions)
+        check_invariants(result, self.n_violated_boxes)
+        return result
+
+    def _points(self, f_lo, f_hi, f_share, n):
+        """``n`` uniform points of the unknown part: of the frontier by share, of the leaves through
+        their reservoir (by share while it holds them all, else uniformly: it was drawn by share)."""
+        l_lo, l_hi, l_share, _ = self.sample
+        leaf_w = l_share if self.n_leaves <= LEAF_SAMPLE else np.full(l_share.size, self.leaves.value / max(l_share.size, 1))
+        lo, hi = np.concatenate([f_lo, l_lo]), np.concatenate([f_hi, l_hi])
+        w = np.concatenate([f_share, leaf_w])
+        total = w.sum()
+        idx = self.rng.choice(lo.shape[0], size=n, p=w / total) if total > 0 else self.rng.integers(0, lo.shape[0], n)
+        return uniform(lo[idx], hi[idx], self.rng.random((n, lo.shape[1])))
+
+
+def _wilson(hits, n, z=1.959963984540054):
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(centre - half, 0.0), min(centre + half, 1.0)
+
+
+def _stack(chunks, dim):
+    if not chunks:
+        return np.empty((0, dim)), np.empty((0, dim))
+    return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
+
+
+def check_invariants(result: Result, violated_boxes: int) -> None:
+    """Raise :class:`InvariantError` unless ``result`` keeps the promises of docs/violation-rate.md."""
+    r = result.violation_rate
+    problems = []
+    if not (0.0 <= r.lower <= r.upper <= 1.0):
+        problems.append(f"0 <= lower <= upper <= 1 fails: [{r.lower}, {r.upper}]")
+    if (result.status is Status.VERIFIED) != (r.upper == 0.0):
+        problems.append(f"status {result.status.value} with upper {r.upper}")
+    if r.lower > 0 and violated_boxes == 0:
+        problems.append(f"lower {r.lower} > 0 with no box proved violated")
+    cex = result.counterexample
+    if (result.status is Status.VIOLATED) != (cex is not None):
+        problems.append(f"status {result.status.value} with{'out' if cex is None else ''} a counterexample")
+    if cex is not None:
+        x = np.asarray(cex.input)
+        inside = any(np.all((b.lower <= x) & (x <= b.upper)) for b in result.property.domain)
+        if not (np.all(np.isfinite(x)) and inside):
+            problems.append(f"counterexample {x.tolist()} is not a finite point of the domain")
+    if problems:
+        raise InvariantError(f"property {result.name!r}: " + "; ".join(problems) + " (a bug: please report)")
