@@ -2,13 +2,16 @@
 
 The graph must be a chain: each node takes the running tensor (the one value that depends on the
 input) and constants. Constants are initializers, ``Constant`` nodes, nodes whose inputs are all
-constants (evaluated by ONNX's reference runtime) and ``Shape`` of the running tensor. Shapes are
-tracked for batch-1 tensors only: a reshape never moves values, so the verifier works on the flat
-vector. Weights are read with ``onnx.numpy_helper.to_array`` and widened to float64, which is exact.
+constants (evaluated by ONNX's reference runtime, only where that is exact) and ``Shape`` of the
+running tensor. Shapes are tracked for batch-1 tensors only: a reshape never moves values, so the
+verifier works on the flat vector. Weights are read with ``onnx.numpy_helper.to_array`` and widened to
+float64, which is exact. Anything that cannot be read exactly is refused: operators of other domains,
+attributes the loader does not read, training-mode nodes, constants computed with rounding.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -17,113 +20,269 @@ from nnverify.errors import ModelError
 from nnverify.fparith import SLACK, TINY, U
 from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
 
+_STANDARD = ("", "ai.onnx")
+_FLOAT_INPUTS = ("FLOAT", "DOUBLE", "FLOAT16", "BFLOAT16")
+_EPSILON = float(np.float32(1e-5))  # ONNX attributes are float32: these are their defaults
+_LEAK = float(np.float32(0.01))
+# Constant expressions that are exact whatever the element type (data movement, comparisons, ...);
+# any other one is folded only when all its inputs and outputs are integers.
+_EXACT_FOLDS = frozenset({
+    "Constant", "Identity", "Cast", "CastLike", "Reshape", "Flatten", "Squeeze", "Unsqueeze", "Transpose",
+    "Concat", "Split", "Slice", "Gather", "GatherElements", "Expand", "Tile", "Shape", "Size",
+    "ConstantOfShape", "Neg", "Abs", "Max", "Min", "Relu", "Sign", "Floor", "Ceil", "Round", "Equal", "Less",
+    "Greater", "LessOrEqual", "GreaterOrEqual", "Not", "And", "Or", "Where",
+})
+
 
 def load_onnx(path) -> Network:
-    import onnx
-    from onnx import numpy_helper
-
     path = Path(path)
+    model = _read(path)
+    graph = model.graph
+    consts = _initializers(path, graph)
+    x, shape = _the_input(path, graph, consts)
+    chain = _Chain(path, x.name, shape, _opset(path, model), model.functions)
+    for node in graph.node:
+        chain.step(node, consts)
+    out = graph.output[0].name
+    if chain.cur != out:
+        why = "is a constant: it does not depend on the input" if out in consts else "is not the end of the layer chain"
+        raise ModelError(f"{path}: the graph output {out!r} {why}")
+    layers = chain.layers
+    if not layers or not isinstance(layers[0], Dense):
+        layers.insert(0, Dense(np.eye(chain.size0), np.zeros(chain.size0)))
+    try:
+        layers = simplify(layers)
+    except ModelError as e:
+        raise ModelError(f"{path}: fusing consecutive affine layers: {e}") from None
+    return Network(layers, chain.shape0, x.name, out, str(path))
+
+
+def _read(path):
+    import onnx
+
     if not path.exists():
         raise ModelError(f"{path}: no such file")
+    if path.is_dir():
+        raise ModelError(f"{path}: is a directory, not an ONNX file")
+    if path.stat().st_size == 0:
+        raise ModelError(f"{path}: the file is empty (0 bytes)")
     try:
         model = onnx.load(str(path))
-    except Exception as e:  # protobuf raises several kinds of errors on a file that is not ONNX
+    except Exception as e:  # noqa: BLE001 - protobuf raises several kinds of errors on a file that is not ONNX
         raise ModelError(f"{path}: not a readable ONNX model ({type(e).__name__}: {str(e)[:120]})") from None
     graph = model.graph
     if not graph.node:
         raise ModelError(f"{path}: not a readable ONNX model (the graph has no nodes)")
-    consts = {t.name: numpy_helper.to_array(t) for t in graph.initializer}
-    inputs = [i for i in graph.input if i.name not in consts]
-    if len(inputs) != 1:
-        names = [i.name for i in inputs]
-        raise ModelError(f"{path}: the graph must have exactly one non-constant input, it has {names}")
     if len(graph.output) != 1:
         raise ModelError(f"{path}: the graph must have exactly one output, it has {len(graph.output)}")
-    x = inputs[0]
-    dims = x.type.tensor_type.shape.dim
-    shape = [d.dim_value if d.dim_value > 0 else 1 for d in dims]
-    input_shape = tuple(shape)
+    if graph.sparse_initializer:
+        names = [t.values.name for t in graph.sparse_initializer]
+        raise ModelError(f"{path}: sparse initializers ({names}) are not supported; store the weights densely")
+    return model
 
-    chain = _Chain(path, x.name, shape)
-    for node in graph.node:
-        chain.step(node, consts)
-    if chain.cur != graph.output[0].name:
-        raise ModelError(f"{path}: the graph output {graph.output[0].name!r} is not the end of the layer chain")
-    layers = chain.layers
-    if not layers or not isinstance(layers[0], Dense):
-        layers.insert(0, Dense(np.eye(chain.size0), np.zeros(chain.size0)))
-    return Network(simplify(layers), input_shape, x.name, graph.output[0].name, str(path))
+
+def _opset(path, model) -> int:
+    import onnx
+
+    versions = [int(o.version) for o in model.opset_import if o.domain in _STANDARD]
+    if not versions:
+        raise ModelError(f"{path}: the model declares no opset version for the standard ONNX domain "
+                         "(opset_import); the meaning of its operators depends on it")
+    latest = onnx.defs.onnx_opset_version()
+    if versions[0] > latest:
+        raise ModelError(f"{path}: opset {versions[0]} is newer than the opsets this onnx package knows "
+                         f"(up to {latest}); upgrade onnx")
+    return versions[0]
+
+
+def _initializers(path, graph) -> dict:
+    from onnx import numpy_helper
+
+    consts = {}
+    for t in graph.initializer:
+        try:
+            consts[t.name] = numpy_helper.to_array(t)
+        except Exception as e:  # noqa: BLE001 - a malformed tensor (data missing or of the wrong size) fails in several ways
+            raise ModelError(f"{path}: initializer {t.name!r} cannot be read "
+                             f"({type(e).__name__}: {str(e)[:120]})") from None
+    return consts
+
+
+def _the_input(path, graph, consts):
+    """The one non-constant input and its shape; an unknown first dimension (of a matrix or larger) is
+    the batch: 1."""
+    from onnx import TensorProto
+
+    inputs = [i for i in graph.input if i.name not in consts]
+    if len(inputs) != 1:
+        raise ModelError(f"{path}: the graph must have exactly one non-constant input, "
+                         f"it has {[i.name for i in inputs]}")
+    x = inputs[0]
+    where = f"{path}: input {x.name!r}"
+    if not x.type.HasField("tensor_type"):
+        raise ModelError(f"{where} is not a tensor")
+    t = x.type.tensor_type
+    kind = TensorProto.DataType.Name(t.elem_type)
+    if kind not in _FLOAT_INPUTS:
+        raise ModelError(f"{where} has element type {kind}; nnverify reads models of real-valued inputs "
+                         f"({', '.join(_FLOAT_INPUTS)})")
+    if not t.HasField("shape"):
+        raise ModelError(f"{where} has no shape; export the model with its input shape")
+    dims = [d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None for d in t.shape.dim]
+    if len(dims) >= 2 and dims[0] is None:
+        dims[0] = 1
+    for i, (d, proto) in enumerate(zip(dims, t.shape.dim)):
+        if d is None:
+            name = f" ({proto.dim_param!r})" if proto.dim_param else ""
+            raise ModelError(f"{where}: dimension {i}{name} is unknown; nnverify needs the input shape, "
+                             "with every dimension fixed but the first (batch) one")
+    return x, dims
 
 
 class _Chain:
     """The running state of the loader: current tensor, its shape, the layers so far."""
 
-    def __init__(self, path, name, shape):
-        self.path, self.cur, self.shape = path, name, list(shape)
-        self.size0 = int(np.prod(shape))
+    def __init__(self, path, name, shape, opset, functions):
+        self.path, self.cur, self.shape, self.opset = path, name, list(shape), opset
+        self.shape0, self.size0 = tuple(shape), math.prod(shape)
+        self.functions = {("" if f.domain in _STANDARD else f.domain, f.name) for f in functions}
         self.layers = []
 
     @property
     def size(self):
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)
 
     def fail(self, node, msg):
-        raise ModelError(f"{self.path}: node {node.name or node.output[0]!r} ({node.op_type}): {msg}")
+        label = node.name or next((o for o in node.output if o), "(unnamed)")
+        raise ModelError(f"{self.path}: node {label!r} ({node.op_type}): {msg}")
 
     def step(self, node, consts):
-        import onnx
+        self._check_node(node)
+        if node.op_type == "Shape" and node.input and node.input[0] == self.cur:
+            attrs = self.check_schema(node, {"start", "end"})
+            consts[node.output[0]] = np.array(self.shape[attrs.get("start", 0):attrs.get("end")], dtype=np.int64)
+        elif all(not i or i in consts for i in node.input):
+            self._fold(node, consts)
+        else:
+            handler, known = self._link(node, consts)
+            attrs = self.check_schema(node, known)
+            args = [None if not i or i == self.cur else self.constant(node, i, consts[i]) for i in node.input]
+            with np.errstate(over="ignore", invalid="ignore"):  # a weight that overflows is refused by Dense
+                handler(self, node, list(node.input).index(self.cur), args, attrs)
+            self.cur = node.output[0]
 
-        op = node.op_type
-        attrs = {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
-        ins = list(node.input)
-        if op == "Constant":
-            if "value" not in attrs:
-                self.fail(node, "only Constant nodes with a tensor 'value' are supported")
-            consts[node.output[0]] = onnx.numpy_helper.to_array(attrs["value"])
-            return
-        if op == "Shape" and ins[0] == self.cur:
-            consts[node.output[0]] = np.array(self.shape, dtype=np.int64)
-            return
-        var = [i for i in ins if i and i not in consts]
-        if not var:
-            consts[node.output[0]] = self._fold(node, consts)
-            return
-        if len(var) > 1 or var[0] != self.cur:
-            other = [v for v in var if v != self.cur]
+    def _link(self, node, consts):
+        """The handler of a node on the running tensor, once the node is checked to be a link of the chain."""
+        op, ins = node.op_type, list(node.input)
+        other = [i for i in ins if i and i not in consts and i != self.cur]
+        if other:
             self.fail(node, f"input {other[0]!r} is neither a constant nor the previous layer's output; "
                             "only chains of layers are supported (no branches, no non-constant weights)")
-        handler = _OPS.get(op)
-        if handler is None:
+        if ins.count(self.cur) > 1:
+            self.fail(node, f"uses the running tensor {self.cur!r} more than once (x {op} x); "
+                            "only one input of a node may depend on the model input")
+        if op not in _OPS:
             hint = " (export the logits, without the final Softmax)" if op in ("Softmax", "LogSoftmax") else ""
             self.fail(node, f"unsupported operator {op}{hint}; supported: {', '.join(sorted(_OPS))}")
-        pos = ins.index(self.cur)
-        args = [consts.get(i) if i else None for i in ins]
-        handler(self, node, pos, args, attrs)
-        if len(node.output) != 1 and op != "Dropout" and op != "BatchNormalization":
-            self.fail(node, "nodes with several outputs are not supported")
-        self.cur = node.output[0]
+        if len([o for o in node.output if o]) > 1 and op != "Dropout":
+            bn = op == "BatchNormalization"
+            hint = " (a BatchNormalization with statistics outputs is in training mode)" if bn else ""
+            self.fail(node, f"nodes with several outputs are not supported{hint}")
+        if ins.index(self.cur) != 0 and op not in _EITHER_SIDE:
+            self.fail(node, "the running tensor must be the first input")
+        return _OPS[op]
+
+    def _check_node(self, node):
+        if node.domain not in _STANDARD:
+            self.fail(node, f"is in domain {node.domain!r}; nnverify reads operators of the standard ONNX domain "
+                            "only (custom operators and model-local functions are not interpreted)")
+        if ("", node.op_type) in self.functions:
+            self.fail(node, "calls a model-local function of that name, which nnverify does not interpret")
+        if not node.output or not node.output[0]:
+            self.fail(node, "has no output")
+
+    def check_schema(self, node, known) -> dict:
+        """The node's attributes, once checked: refuse every attribute the loader does not read
+        (``consumed_inputs`` is a legacy memory hint) and a node that its opset does not define as
+        written (number of inputs, attribute names and types)."""
+        import onnx
+
+        unknown = sorted({a.name for a in node.attribute} - set(known) - {"consumed_inputs"})
+        if unknown:
+            read = ", ".join(sorted(known)) or "none"
+            self.fail(node, f"attribute {unknown[0]!r} is not supported (nnverify reads: {read})")
+        try:
+            schema = onnx.defs.get_schema(node.op_type, self.opset)
+        except onnx.defs.SchemaError:
+            self.fail(node, f"is not an operator of opset {self.opset}")
+        if not schema.min_input <= len(node.input) <= schema.max_input:
+            self.fail(node, f"has {len(node.input)} inputs; at opset {self.opset} it takes {schema.min_input} "
+                            f"to {schema.max_input}")
+        for a in node.attribute:
+            declared = schema.attributes.get(a.name)
+            if declared is None:
+                self.fail(node, f"attribute {a.name!r} is not defined for {node.op_type} at opset {self.opset}")
+            if int(declared.type) != a.type:
+                got = onnx.AttributeProto.AttributeType.Name(a.type)
+                self.fail(node, f"attribute {a.name!r} is a {got}, {node.op_type} expects a {declared.type.name}")
+        return {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+
+    def constant(self, node, name, value) -> np.ndarray:
+        """A constant input as float64, refused unless that is exact and finite."""
+        a = np.asarray(value)
+        kind = a.dtype.kind
+        if kind not in "fiubV":  # V: the 4- to 16-bit types of ml_dtypes (bfloat16, float8, int4)
+            self.fail(node, f"input {name!r} has element type {a.dtype.name}, not real numbers")
+        if kind in "iu" and a.size and (a.min() < -2**53 or a.max() > 2**53):
+            self.fail(node, f"input {name!r} holds integers beyond 2**53, which float64 does not represent exactly")
+        w = a.astype(np.float64)
+        if not np.all(np.isfinite(w)):
+            self.fail(node, f"input {name!r} has NaN or infinite values")
+        return w
 
     def _fold(self, node, consts):
-        from onnx.reference import ReferenceEvaluator
-
+        feeds = {i: consts[i] for i in node.input if i}
         try:
-            feeds = {i: consts[i] for i in node.input if i}
-            return ReferenceEvaluator(node).run(None, feeds)[0]
-        except Exception as e:
-            self.fail(node, f"could not evaluate this constant expression ({type(e).__name__})")
+            outs = _evaluate(node, feeds, self.opset)
+        except Exception as e:  # noqa: BLE001 - the reference runtime raises whatever numpy raises
+            self.fail(node, f"could not evaluate this constant expression ({type(e).__name__}: {str(e)[:120]})")
+        integer = all(np.asarray(v).dtype.kind in "iub" for v in [*feeds.values(), *outs])
+        if node.op_type not in _EXACT_FOLDS and not integer:
+            self.fail(node, "computes a constant with floating-point arithmetic, whose rounding nnverify does not "
+                            "bound; store the result as a weight (torch.onnx.export folds constants, so does onnxsim)")
+        consts.update(zip([o for o in node.output if o], outs))
 
-    def add(self, *layers):
-        self.layers.extend(layers)
-
-    def constant_vector(self, node, c):
-        """A constant broadcast to the running tensor's shape, as a flat vector."""
-        c = np.asarray(c, dtype=np.float64)
+    def add(self, node, kind, *args):
+        """Append the layer ``kind(*args)``; its own complaints (a NaN weight ...) name the node."""
         try:
-            if np.broadcast_shapes(c.shape, tuple(self.shape)) != tuple(self.shape):
-                raise ValueError
+            layer = kind(*args)
+        except ModelError as e:
+            self.fail(node, str(e))
+        self.layers.append(layer)
+
+    def broadcast(self, node, c):
+        """A constant broadcast with the running tensor, as a flat vector; the values must not repeat."""
+        try:
+            out = list(np.broadcast_shapes(c.shape, tuple(self.shape)))
         except ValueError:
+            out = None
+        if out is None or math.prod(out) != self.size:
             self.fail(node, f"constant of shape {list(c.shape)} does not broadcast to {self.shape}")
-        return np.broadcast_to(c, self.shape).reshape(-1)
+        self.shape = out
+        return np.broadcast_to(c, out).reshape(-1)
+
+
+def _evaluate(node, feeds, opset) -> list:
+    """The outputs of one node on constant inputs, by ONNX's reference runtime at the model's opset."""
+    from onnx import NodeProto, helper
+    from onnx.reference import ReferenceEvaluator
+
+    plain = NodeProto()
+    plain.CopyFrom(node)
+    plain.domain = ""
+    graph = helper.make_graph([plain], "fold", [helper.make_empty_tensor_value_info(i) for i in feeds],
+                              [helper.make_empty_tensor_value_info(o) for o in node.output if o])
+    return ReferenceEvaluator(graph, opsets={"": opset}).run(None, feeds)
 
 
 def _flat_dim(chain, node, axis_len):
@@ -141,160 +300,226 @@ def _scaled(W, s):
 
 
 def _op_gemm(chain, node, pos, args, attrs):
-    alpha, beta = float(attrs.get("alpha", 1.0)), float(attrs.get("beta", 1.0))
-    ta, tb = attrs.get("transA", 0), attrs.get("transB", 0)
-    C = args[2] if len(args) > 2 else None
-    if pos == 0:
-        B = np.asarray(args[1], dtype=np.float64)
-        B = B.T if tb else B  # (k, m)
-        _flat_dim(chain, node, B.shape[0])
-        W, w_err = _scaled(B.T, alpha)
-        out_shape = [1, B.shape[1]]
-    elif pos == 1:
-        A = np.asarray(args[0], dtype=np.float64)
-        A = A.T if ta else A  # (m, k)
-        _flat_dim(chain, node, A.shape[1])
-        W, w_err = _scaled(A, alpha)
-        out_shape = [A.shape[0], 1]
-    else:
+    """``Y = alpha A' B' + beta C`` with ``A' = A^T`` if transA (``B'`` likewise); the running tensor is a
+    row ``A`` (``A'`` of shape (1, k)) or a column ``B`` (``B'`` of shape (k, 1))."""
+    if pos == 2:
         chain.fail(node, "the bias C must be a constant")
-    m = W.shape[0]
-    b, b_err = np.zeros(m), None
-    if C is not None:
-        Cv = np.asarray(C, dtype=np.float64)
+    const = args[1 - pos]
+    a, b = (chain.shape, list(const.shape)) if pos == 0 else (list(const.shape), chain.shape)
+    if len(a) != 2 or len(b) != 2:
+        chain.fail(node, f"A and B must each be a matrix, got shapes {a} and {b}")
+    ta, tb = bool(attrs.get("transA", 0)), bool(attrs.get("transB", 0))
+    a, b = (a[::-1] if ta else a), (b[::-1] if tb else b)
+    if a[1] != b[0]:
+        chain.fail(node, f"A' of shape {a} and B' of shape {b} do not multiply (transA={int(ta)}, transB={int(tb)})")
+    if (a[0] if pos == 0 else b[1]) != 1:
+        chain.fail(node, f"the input of shape {chain.shape} is not a single row or column; "
+                         "only batch-1 tensors are supported")
+    W = (const.T if tb else const).T if pos == 0 else (const.T if ta else const)
+    W, w_err = _scaled(W, float(attrs.get("alpha", 1.0)))
+    out_shape = [a[0], b[1]]
+    b_vec, b_err, beta = np.zeros(W.shape[0]), None, float(attrs.get("beta", 1.0))
+    if len(args) > 2 and args[2] is not None:
         try:
-            bc = np.broadcast_to(Cv, out_shape).reshape(-1)
+            b_vec = beta * np.broadcast_to(args[2], out_shape).reshape(-1)
         except ValueError:
-            chain.fail(node, f"bias of shape {list(Cv.shape)} does not broadcast to {out_shape}")
-        b = beta * bc
+            chain.fail(node, f"bias of shape {list(args[2].shape)} does not broadcast to {out_shape}")
         if beta != 1.0:
-            b_err = np.abs(b) * (U * SLACK) + TINY
-    chain.add(Dense(W, b, w_err, b_err))
+            b_err = np.abs(b_vec) * (U * SLACK) + TINY
+    chain.add(node, Dense, W, b_vec, w_err, b_err)
     chain.shape = out_shape
 
 
 def _op_matmul(chain, node, pos, args, attrs):
-    if pos == 0:  # x · W
-        W = np.asarray(args[1], dtype=np.float64)
-        if W.ndim != 2:
-            chain.fail(node, f"weight must be a matrix, got shape {list(W.shape)}")
-        if chain.shape[-1] != W.shape[0]:
-            chain.fail(node, f"input shape {chain.shape} does not fit weight shape {list(W.shape)}")
-        _flat_dim(chain, node, W.shape[0])
-        chain.add(Dense(W.T, np.zeros(W.shape[1])))
-        chain.shape = chain.shape[:-1] + [W.shape[1]]
-    else:  # W · x
-        W = np.asarray(args[0], dtype=np.float64)
-        if W.ndim != 2:
-            chain.fail(node, f"weight must be a matrix, got shape {list(W.shape)}")
-        _flat_dim(chain, node, W.shape[1])
-        chain.add(Dense(W, np.zeros(W.shape[0])))
-        chain.shape = [W.shape[0]] if len(chain.shape) == 1 else [W.shape[0], 1]
+    """``x W`` (the running tensor's last axis contracted) or ``W x`` (its second-to-last, or its only one)."""
+    W, s = args[1 - pos], chain.shape
+    if W.ndim != 2:
+        chain.fail(node, f"weight must be a matrix, got shape {list(W.shape)}")
+    k = W.shape[0] if pos == 0 else W.shape[1]
+    inner = s[-1] if s and (pos == 0 or len(s) == 1) else (s[-2] if len(s) > 1 else None)
+    if inner != k:
+        chain.fail(node, f"input shape {s} does not fit weight shape {list(W.shape)}")
+    _flat_dim(chain, node, k)
+    if pos == 0:
+        chain.add(node, Dense, W.T, np.zeros(W.shape[1]))
+        chain.shape = s[:-1] + [W.shape[1]]
+    else:
+        chain.add(node, Dense, W, np.zeros(W.shape[0]))
+        chain.shape = [W.shape[0]] if len(s) == 1 else s[:-2] + [W.shape[0], s[-1]]
 
 
-def _op_add(chain, node, pos, args, attrs):
-    c = chain.constant_vector(node, args[1 - pos])
-    chain.add(Dense(np.eye(chain.size), c))
-
-
-def _op_sub(chain, node, pos, args, attrs):
-    c = chain.constant_vector(node, args[1 - pos])
-    if pos == 0:  # x - c
-        chain.add(Dense(np.eye(chain.size), -c))
-    else:  # c - x
-        chain.add(Dense(-np.eye(chain.size), c))
-
-
-def _op_mul(chain, node, pos, args, attrs):
-    c = chain.constant_vector(node, args[1 - pos])
-    chain.add(Dense(np.diag(c), np.zeros(chain.size)))
+def _op_add_sub_mul(chain, node, pos, args, attrs):
+    """``x + c``, ``x - c``, ``c - x`` or ``c x``: a diagonal Dense layer."""
+    c = chain.broadcast(node, args[1 - pos])
+    one = np.ones(chain.size)
+    diag, bias = {"Add": (one, c), "Sub": (one, -c) if pos == 0 else (-one, c), "Mul": (c, 0 * one)}[node.op_type]
+    chain.add(node, Dense, np.diag(diag), bias)
 
 
 def _op_div(chain, node, pos, args, attrs):
     if pos != 0:
         chain.fail(node, "division by the running tensor is not an affine map")
-    c = chain.constant_vector(node, args[1])
+    c = chain.broadcast(node, args[1])
     if np.any(c == 0):
         chain.fail(node, "division by zero")
     inv = 1.0 / c  # rounded: off by at most half an ulp of 1/c
-    chain.add(Dense(np.diag(inv), np.zeros(chain.size), np.abs(inv) * (U * SLACK) + TINY, None))
+    chain.add(node, Dense, np.diag(inv), np.zeros(chain.size), np.abs(inv) * (U * SLACK) + TINY, None)
+
+
+def _inference_only(chain, node, attrs):
+    """Before opset 7, BatchNormalization and Dropout run in training mode unless ``is_test=1``."""
+    if not attrs.get("is_test", 0 if chain.opset < 7 else 1):
+        chain.fail(node, "is in training mode (is_test=0, the default before opset 7); set is_test=1 or "
+                         "export the model in inference mode (model.eval())")
+
+
+def _fold_batchnorm(scale, bias, mean, var, eps):
+    """``y = s x + t`` with ``s = scale / sqrt(var + eps)``, ``t = bias - mean s``, computed in float64,
+    and bounds ``e_s``, ``e_t`` of their distance to the exact ``S``, ``T`` (``u = 2**-53``, ``η`` the
+    smallest subnormal).
+
+    ``s = fl(scale / fl(sqrt(fl(var + eps))))``: a sum (exact when its result is subnormal), a square
+    root (whose result is normal) and a quotient, each rounded once, so
+    ``s = S (1 + d3) / (sqrt(1 + d1) (1 + d2)) + δ`` with ``|d_i| <= u`` and ``|δ| <= η/2`` (a subnormal
+    quotient): ``|s - S| <= 3u |s| + η <= e_s = 8u |s| + TINY``.
+
+    ``t = fl(bias - p)`` with ``p = fl(mean s)``: ``|p - mean s| <= u |p| + η/2`` and
+    ``|t - (bias - p)| <= u |t|``, so ``|t - T| <= |mean| e_s + u (|p| + |t|) + η/2 <= e_t``; ``e_t``
+    takes ``2u`` and ``SLACK`` for the rounding of its own computation and ``TINY`` for the η's.
+    """
+    s = scale / np.sqrt(var + eps)
+    p = mean * s
+    t = bias - p
+    e_s = np.abs(s) * (8 * U) + TINY
+    e_t = (np.abs(mean) * e_s + (np.abs(p) + np.abs(t)) * (2 * U)) * SLACK + TINY
+    return s, t, e_s, e_t
+
+
+def _per_channel(shape, v):
+    """A per-channel vector broadcast along axis 1 of ``shape`` (N, C, ...), flattened row-major."""
+    return np.broadcast_to(v.reshape([1, -1] + [1] * (len(shape) - 2)), shape).reshape(-1)
 
 
 def _op_batchnorm(chain, node, pos, args, attrs):
-    if pos != 0 or any(a is None for a in args[1:5]):
+    if attrs.get("training_mode", 0):
+        chain.fail(node, "training_mode=1: it normalises with the batch's own statistics, which is not a fixed "
+                         "affine map; export the model in inference mode (model.eval())")
+    _inference_only(chain, node, attrs)
+    if not attrs.get("spatial", 1):
+        chain.fail(node, "spatial=0 (statistics per activation, not per channel) is not supported")
+    if any(a is None for a in args[1:5]):
         chain.fail(node, "scale, bias, mean and variance must be constants")
     if len(chain.shape) < 2:
         chain.fail(node, f"needs a (batch, channels, ...) input, got shape {chain.shape}")
-    eps = float(attrs.get("epsilon", 1e-5))
-    scale, bias, mean, var = (np.asarray(a, dtype=np.float64).reshape(-1) for a in args[1:5])
+    eps = float(attrs.get("epsilon", _EPSILON))
+    scale, bias, mean, var = (a.reshape(-1) for a in args[1:5])
     channels = chain.shape[1]
-    if scale.size != channels:
-        chain.fail(node, f"has {scale.size} channels, the input has {channels}")
-    s = scale / np.sqrt(var + eps)  # three rounded operations: relative error below 4u
-    t = bias - mean * s
-    per = chain.size // channels
-    s_f, t_f = np.repeat(s, per), np.repeat(t, per)
-    w_err = np.abs(s_f) * (8 * U) + TINY
-    b_err = (np.abs(np.repeat(mean, per) * s_f) * (10 * U) + np.abs(t_f) * (2 * U)) * SLACK + TINY
-    chain.add(Dense(np.diag(s_f), t_f, w_err, b_err))
+    if any(v.size != channels for v in (scale, bias, mean, var)):
+        chain.fail(node, f"has parameters of sizes {[v.size for v in (scale, bias, mean, var)]}, "
+                         f"the input has {channels} channels")
+    if np.any(var + eps <= 0):  # the sign of the rounded sum is the exact one
+        chain.fail(node, "variance + epsilon is not positive for every channel")
+    s, t, e_s, e_t = (_per_channel(chain.shape, v) for v in _fold_batchnorm(scale, bias, mean, var, eps))
+    chain.add(node, Dense, np.diag(s), t, e_s, e_t)
 
 
-def _activation(layer_of):
+def _op_dropout(chain, node, pos, args, attrs):
+    _inference_only(chain, node, attrs)
+    if len(args) > 2 and args[2] is not None and np.any(args[2]):
+        chain.fail(node, "training_mode is true: it drops values at random; export the model in inference mode")
+
+
+def _activation(kind, attr=None, default=None):
     def op(chain, node, pos, args, attrs):
-        chain.add(layer_of(attrs))
+        chain.add(node, kind, *([float(attrs.get(attr, default))] if attr else []))
     return op
 
 
 def _op_flatten(chain, node, pos, args, attrs):
-    axis = attrs.get("axis", 1)
-    axis = axis if axis >= 0 else len(chain.shape) + axis
-    chain.shape = [int(np.prod(chain.shape[:axis])), int(np.prod(chain.shape[axis:]))]
+    rank, axis = len(chain.shape), int(attrs.get("axis", 1))
+    if not -rank <= axis <= rank:
+        chain.fail(node, f"axis {axis} is out of range for a tensor of rank {rank}")
+    axis = axis + rank if axis < 0 else axis
+    chain.shape = [math.prod(chain.shape[:axis]), math.prod(chain.shape[axis:])]
 
 
 def _op_reshape(chain, node, pos, args, attrs):
-    target = args[1]
-    if target is None:
+    """ONNX's Reshape: a 0 copies the input's dimension (unless allowzero), one -1 takes what is left."""
+    given = attrs.get("shape", args[1] if len(args) > 1 else None)  # an attribute before opset 5
+    if given is None:
         chain.fail(node, "the target shape must be a constant")
-    try:
-        chain.shape = list(np.empty(chain.shape).reshape([int(t) for t in target]).shape)
-    except ValueError:
-        chain.fail(node, f"cannot reshape {chain.shape} to {list(target)}")
+    given = [int(t) for t in np.asarray(given).reshape(-1)]
+    target = given if attrs.get("allowzero", 0) else \
+        [chain.shape[i] if t == 0 and i < len(chain.shape) else t for i, t in enumerate(given)]
+    rest = math.prod(t for t in target if t != -1)
+    free = target.count(-1)
+    if free > 1 or min(target, default=0) < -1 or rest == 0 or chain.size % rest or (not free and rest != chain.size):
+        chain.fail(node, f"cannot reshape {chain.shape} to {given}")
+    chain.shape = [chain.size // rest if t == -1 else t for t in target]
+
+
+def _axes(attrs, args):
+    """The ``axes`` attribute (before opset 13) or input, as ints; None if absent."""
+    axes = attrs.get("axes", args[1] if len(args) > 1 else None)
+    return None if axes is None else [int(a) for a in np.asarray(axes).reshape(-1)]
+
+
+def _normal_axes(chain, node, axes, rank):
+    bad = [a for a in axes if not -rank <= a < rank]
+    if bad:
+        chain.fail(node, f"axis {bad[0]} is out of range for rank {rank}")
+    axes = [a % rank for a in axes]
+    if len(set(axes)) != len(axes):
+        chain.fail(node, f"axes {axes} name an axis twice")
+    return axes
 
 
 def _op_squeeze(chain, node, pos, args, attrs):
-    axes = attrs.get("axes", args[1] if len(args) > 1 else None)
-    dummy = np.empty(chain.shape)
-    chain.shape = list(np.squeeze(dummy, axis=None if axes is None else tuple(int(a) for a in axes)).shape)
+    axes = _axes(attrs, args)
+    if axes == []:  # onnxruntime squeezes every axis of size 1, the reference runtime none
+        chain.fail(node, "an empty axes list is read differently by different runtimes; give the axes")
+    if axes is None:
+        chain.shape = [d for d in chain.shape if d != 1]
+        return
+    axes = _normal_axes(chain, node, axes, len(chain.shape))
+    wide = [a for a in axes if chain.shape[a] != 1]
+    if wide:
+        chain.fail(node, f"axis {wide[0]} has size {chain.shape[wide[0]]}, not 1")
+    chain.shape = [d for i, d in enumerate(chain.shape) if i not in axes]
 
 
 def _op_unsqueeze(chain, node, pos, args, attrs):
-    axes = attrs.get("axes", args[1] if len(args) > 1 else None)
-    dummy = np.empty(chain.shape)
-    for a in sorted(int(a) if a >= 0 else int(a) + len(chain.shape) + len(axes) for a in axes):
-        dummy = np.expand_dims(dummy, a)
-    chain.shape = list(dummy.shape)
+    axes = _axes(attrs, args)
+    if not axes:
+        chain.fail(node, "needs the axes to insert")
+    shape = list(chain.shape)
+    for a in sorted(_normal_axes(chain, node, axes, len(shape) + len(axes))):
+        shape.insert(a, 1)
+    chain.shape = shape
 
 
 def _op_identity(chain, node, pos, args, attrs):
     pass
 
 
+_EITHER_SIDE = frozenset({"Gemm", "MatMul", "Add", "Sub", "Mul", "Div"})
+# operator -> (handler, the attributes it reads or knows to be harmless)
 _OPS = {
-    "Gemm": _op_gemm,
-    "MatMul": _op_matmul,
-    "Add": _op_add,
-    "Sub": _op_sub,
-    "Mul": _op_mul,
-    "Div": _op_div,
-    "BatchNormalization": _op_batchnorm,
-    "Relu": _activation(lambda a: ReLU()),
-    "LeakyRelu": _activation(lambda a: LeakyReLU(float(a.get("alpha", 0.01)))),
-    "Tanh": _activation(lambda a: Tanh()),
-    "Sigmoid": _activation(lambda a: Sigmoid()),
-    "Flatten": _op_flatten,
-    "Reshape": _op_reshape,
-    "Squeeze": _op_squeeze,
-    "Unsqueeze": _op_unsqueeze,
-    "Identity": _op_identity,
-    "Dropout": _op_identity,
+    "Gemm": (_op_gemm, {"alpha", "beta", "transA", "transB", "broadcast"}),
+    "MatMul": (_op_matmul, set()),
+    "Add": (_op_add_sub_mul, {"broadcast"}),  # broadcast=1 without axis (before opset 7): numpy's suffix rule
+    "Sub": (_op_add_sub_mul, {"broadcast"}),
+    "Mul": (_op_add_sub_mul, {"broadcast"}),
+    "Div": (_op_div, {"broadcast"}),
+    "BatchNormalization": (_op_batchnorm, {"epsilon", "momentum", "training_mode", "is_test", "spatial"}),
+    "Relu": (_activation(ReLU), set()),
+    "LeakyRelu": (_activation(LeakyReLU, "alpha", _LEAK), {"alpha"}),
+    "Tanh": (_activation(Tanh), set()),
+    "Sigmoid": (_activation(Sigmoid), set()),
+    "Flatten": (_op_flatten, {"axis"}),
+    "Reshape": (_op_reshape, {"shape", "allowzero"}),
+    "Squeeze": (_op_squeeze, {"axes"}),
+    "Unsqueeze": (_op_unsqueeze, {"axes"}),
+    "Identity": (_op_identity, set()),
+    "Dropout": (_op_dropout, {"ratio", "is_test", "seed"}),
 }

@@ -1,4 +1,9 @@
-"""Read a torch ``nn.Sequential`` (nested too) into the explicit network model."""
+"""Read a torch ``nn.Sequential`` (nested too) into the explicit network model.
+
+Only modules that compute what their class says are read: a subclass that overrides ``forward``, a
+module with forward hooks or a Dropout in training mode is refused, since its output is not that of
+the layer read here.
+"""
 
 from __future__ import annotations
 
@@ -8,42 +13,90 @@ from nnverify.errors import ModelError
 from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
 
 
-def _leaves(module):
-    import torch.nn as nn
+def _where(name, module) -> str:
+    return f"torch module {name or '(the model)'!r} ({type(module).__name__})"
+
+
+def _check_module(name, module, kind):
+    """Refuse a module whose forward is not ``kind``'s own, or whose output hooks may change."""
+    from torch.nn.modules import module as base
+
+    if type(module).forward is not kind.forward:
+        raise ModelError(f"{_where(name, module)} overrides forward() of {kind.__name__}, which nnverify does not "
+                         "read; export the model with torch.onnx.export and load the ONNX file")
+    hooks = (module._forward_hooks, module._forward_pre_hooks,
+             getattr(base, "_global_forward_hooks", {}), getattr(base, "_global_forward_pre_hooks", {}))
+    if any(hooks):
+        raise ModelError(f"{_where(name, module)}: forward hooks (on it or global ones) can change its output; "
+                         "remove them (for weight norm: torch.nn.utils.remove_weight_norm)")
+
+
+def _leaves(module, name=""):
+    from torch import nn
 
     if isinstance(module, nn.Sequential):
-        for child in module:
-            yield from _leaves(child)
+        _check_module(name, module, nn.Sequential)
+        for child_name, child in module.named_children():
+            yield from _leaves(child, f"{name}.{child_name}" if name else child_name)
     else:
-        yield module
+        yield name, module
+
+
+def _array(name, module, t) -> np.ndarray:
+    if t.is_complex():
+        raise ModelError(f"{_where(name, module)} has complex weights; nnverify reads real-valued networks")
+    try:
+        return t.detach().cpu().double().numpy()
+    except (RuntimeError, ValueError) as e:  # a meta, lazy or otherwise unmaterialised tensor
+        raise ModelError(f"{_where(name, module)}: cannot read its weights ({e})") from None
+
+
+def _make(name, leaf, kind, *args) -> list:
+    """``[kind(*args)]``; its own complaints (a NaN weight ...) name the module."""
+    try:
+        return [kind(*args)]
+    except ModelError as e:
+        raise ModelError(f"{_where(name, leaf)}: {e}") from None
+
+
+def _layers(name, leaf) -> list:
+    """The layers one supported leaf module stands for."""
+    from torch import nn
+
+    kinds = (nn.Linear, nn.ReLU, nn.Tanh, nn.Sigmoid, nn.LeakyReLU, nn.Dropout, nn.Flatten, nn.Identity)
+    kind = next((k for k in kinds if isinstance(leaf, k)), None)
+    if kind is None:
+        raise ModelError(
+            f"{_where(name, leaf)}: {type(leaf).__name__} is not supported; nn.Sequential of Linear, ReLU, "
+            "LeakyReLU, Tanh, Sigmoid, Flatten, Identity and Dropout loads directly. For anything else, export "
+            "the model with torch.onnx.export(model, example_input, 'model.onnx') and load the ONNX file"
+        )
+    _check_module(name, leaf, kind)
+    if kind is nn.Linear:
+        W = _array(name, leaf, leaf.weight)
+        b = _array(name, leaf, leaf.bias) if leaf.bias is not None else np.zeros(W.shape[0])
+        return _make(name, leaf, Dense, W, b)
+    if kind is nn.LeakyReLU:
+        return _make(name, leaf, LeakyReLU, float(leaf.negative_slope))
+    if kind is nn.Dropout and leaf.training and leaf.p > 0:
+        raise ModelError(f"{_where(name, leaf)} is in training mode: it zeroes values at random; "
+                         "call model.eval() before loading")
+    simple = {nn.ReLU: ReLU, nn.Tanh: Tanh, nn.Sigmoid: Sigmoid}
+    return [simple[kind]()] if kind in simple else []
 
 
 def load_torch(module) -> Network:
-    import torch.nn as nn
-
-    simple = {nn.ReLU: ReLU, nn.Tanh: Tanh, nn.Sigmoid: Sigmoid}
-    skip = (nn.Flatten, nn.Identity, nn.Dropout)
-    layers, n_in = [], None
-    for leaf in _leaves(module):
-        if isinstance(leaf, nn.Linear):
-            W = leaf.weight.detach().cpu().double().numpy()
-            b = leaf.bias.detach().cpu().double().numpy() if leaf.bias is not None else np.zeros(W.shape[0])
-            n_in = W.shape[1] if n_in is None else n_in
-            layers.append(Dense(W, b))
-        elif type(leaf) in simple:
-            layers.append(simple[type(leaf)]())
-        elif isinstance(leaf, nn.LeakyReLU):
-            layers.append(LeakyReLU(float(leaf.negative_slope)))
-        elif isinstance(leaf, skip):
-            continue
-        else:
-            raise ModelError(
-                f"torch module {type(leaf).__name__} is not supported; nn.Sequential of Linear, ReLU, "
-                "LeakyReLU, Tanh, Sigmoid, Flatten and Identity loads directly. For anything else, export "
-                "the model with torch.onnx.export(model, example_input, 'model.onnx') and load the ONNX file"
-            )
-    if n_in is None:
+    layers = []
+    for name, leaf in _leaves(module):
+        layers += _layers(name, leaf)
+    dense = [l for l in layers if isinstance(l, Dense)]
+    if not dense:
         raise ModelError("the torch module has no Linear layer")
+    n_in = dense[0].in_size
     if not isinstance(layers[0], Dense):
         layers.insert(0, Dense(np.eye(n_in), np.zeros(n_in)))
-    return Network(simplify(layers), (n_in,), "input", "output", type(module).__name__)
+    try:
+        layers = simplify(layers)
+    except ModelError as e:
+        raise ModelError(f"torch model {type(module).__name__}: fusing consecutive affine layers: {e}") from None
+    return Network(layers, (n_in,), "input", "output", type(module).__name__)
