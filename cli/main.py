@@ -1,15 +1,31 @@
-"""``nnverify check MODEL PROPS`` and ``nnverify info MODEL``.
+"""``nnverify check MODEL PROPS``, ``nnverify map MODEL PROPS`` and ``nnverify info MODEL``.
 
-Each command parses its arguments, calls one library function and formats what it returns. Errors
-the library raises on purpose (``NNVerifyError``) become one line on stderr and exit code 2.
-Exit codes of ``check``: 0 all verified, 1 some property violated, 3 none violated but some unknown.
+Each command parses its arguments, calls one library function and formats what it returns. Whatever
+goes wrong ends in one line on stderr and an exit code, the same for every command:
+
+* ``0`` every property verified (``map``, ``info``: done);
+* ``1`` some property violated: a confirmed counterexample, and nothing else;
+* ``3`` none violated but some unknown (a budget ran out, or the run was interrupted after results);
+* ``2`` bad input or usage: ``error: ...`` (an ``NNVerifyError`` the library raised, or a click usage
+  error);
+* ``4`` an internal error, a bug: ``internal error: <type>: <message> (please report; --debug shows the
+  traceback)``; ``nnverify --debug COMMAND ...`` prints the traceback;
+* ``130`` interrupted (Ctrl-C or SIGTERM) before any result: ``interrupted``. Once results exist, an
+  interrupt stops the property in hand, its sound partial result is printed, and the code is 1 or 3;
+* ``141`` stdout was closed early (a broken pipe, as in ``nnverify check ... | head -1``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
+import signal
 import sys
+import threading
 import time
+import traceback
+from pathlib import Path
 
 import click
 
@@ -17,17 +33,16 @@ import nnverify
 from nnverify.bounds import METHODS
 from nnverify.check import check as run_check
 from nnverify.engine import VerifyOptions
-from nnverify.errors import NNVerifyError
+from nnverify.errors import NNVerifyError, OptionsError, PropertyError
 from nnverify.network import describe
 from nnverify.split import SPLITS
 from nnverify.vnncomp import result_text
 
 COLUMNS = ("property", "status", "violation rate [lower, upper]", "estimate", "boxes", "seconds")
-
-
-def _fail(message: str):
-    click.echo(f"error: {message}", err=True)
-    sys.exit(2)
+BAD_INPUT, INTERNAL, INTERRUPTED, BROKEN_PIPE = 2, 4, 130, 141
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
+_SECONDS = click.FloatRange(min=0, min_open=True)
+_SHARE = click.FloatRange(0, 1)
 
 
 def _rate(r) -> str:
@@ -81,10 +96,122 @@ class _Progress:
             self.drawn = False
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+# ---- the entry point: every outcome is an exit code and at most one line on stderr ----
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+class _Group(click.Group):
+    """A click group whose ``main`` maps every outcome to the exit codes of the module docstring.
+
+    ``nnverify.cli.main:main`` (the console script) and click's ``CliRunner`` both call ``main``."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        code = self.run(sys.argv[1:] if args is None else list(args), prog_name or "nnverify", complete_var,
+                        extra)
+        if standalone_mode:
+            sys.exit(code)
+        return code
+
+    def run(self, args, prog_name, complete_var, extra) -> int:
+        shell_completion = getattr(self, "_main_shell_completion", None)
+        if shell_completion is not None:
+            shell_completion(extra, prog_name, complete_var)
+        handles = threading.current_thread() is threading.main_thread()  # only there can a handler be set
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt) if handles else None  # SIGTERM as Ctrl-C
+        ctx = None
+        try:
+            ctx = self.make_context(prog_name, args, **extra)
+            with ctx:
+                self.invoke(ctx)
+            return 0
+        except click.exceptions.Exit as e:
+            return e.exit_code
+        except SystemExit as e:
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        except getattr(click.exceptions, "NoArgsIsHelpError", ()) as e:  # click >= 8.2: bare ``nnverify``
+            e.show()
+            return BAD_INPUT
+        except click.ClickException as e:
+            hint = f" (try '{e.ctx.command_path} --help')" if getattr(e, "ctx", None) is not None else ""
+            click.echo(f"error: {_one_line(e.format_message()).rstrip('.')}{hint}", err=True)
+            return BAD_INPUT
+        except (KeyboardInterrupt, click.Abort):
+            click.echo("interrupted", err=True)
+            return INTERRUPTED
+        except NNVerifyError as e:
+            click.echo(f"error: {_one_line(e)}", err=True)
+            return BAD_INPUT
+        except BrokenPipeError:
+            try:  # no more output, and none when Python flushes stdout at exit
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            except (OSError, ValueError, AttributeError):  # pragma: no cover - stdout without a descriptor
+                pass
+            return BROKEN_PIPE
+        except Exception as e:  # noqa: BLE001 - the one place a bug becomes exit code 4 instead of a traceback
+            debug = bool(ctx.params.get("debug")) if ctx is not None else "--debug" in args
+            if debug:
+                traceback.print_exc()
+            what = ": ".join([type(e).__name__] + [_one_line(e)[:500]] * bool(str(e)))
+            click.echo(f"internal error: {what} (please report; --debug shows the traceback)", err=True)
+            return INTERNAL
+        finally:
+            if handles:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(nnverify.__version__, prog_name="nnverify")
-def main():
-    """Sound verification of neural-network policies, with violation rates."""
+@click.option("--debug", is_flag=True, help="on an internal error, print its traceback")
+def main(debug):
+    """Sound verification of neural-network policies, with violation rates.
+
+    Exit codes: 0 all verified, 1 some property violated, 3 none violated but some unknown, 2 bad
+    input, 4 internal error (a bug: please report it), 130 interrupted before any result.
+    """
+
+
+def _writable(path, flag: str) -> None:
+    """Refuse an output path that cannot be written, before a run that would end by writing it. An
+    existing file is opened for appending (so left as it is); a new one is created and removed."""
+    if path is None:
+        return
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise IsADirectoryError(21, "Is a directory")
+        if p.exists():
+            if p.is_file():
+                open(p, "a").close()
+            elif not os.access(p, os.W_OK):
+                raise PermissionError(13, "Permission denied")
+        else:
+            open(p, "x").close()
+            p.unlink()
+    except OSError as e:
+        raise OptionsError(f"{flag} {path}: cannot write here ({e.strerror or e})") from None
+
+
+def _jobs(jobs, quiet):
+    """``--jobs`` capped at the cores this process may run on, with a warning."""
+    if jobs is None:
+        return None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    if jobs > cores:
+        if not quiet:
+            click.echo(f"warning: --jobs {jobs} is more than the {cores} cores this process may run on; "
+                       f"using {cores}", err=True)
+        return cores
+    return jobs
 
 
 @main.command()
@@ -94,19 +221,20 @@ def main():
               type=click.Choice(sorted(METHODS)), help="bound method")
 @click.option("--split", default=VerifyOptions.split, show_default=True,
               type=click.Choice(sorted(SPLITS)), help="split heuristic")
-@click.option("--timeout", type=float, default=VerifyOptions.timeout, show_default=True,
+@click.option("--timeout", type=_SECONDS, default=VerifyOptions.timeout, show_default=True,
               help="seconds per property")
-@click.option("--max-depth", type=int, default=VerifyOptions.max_depth, show_default=True,
+@click.option("--max-depth", type=click.IntRange(min=0), default=VerifyOptions.max_depth, show_default=True,
               help="bisections of one box before it is left unknown")
-@click.option("--max-boxes", type=int, default=None, help="stop a property after bounding this many boxes")
-@click.option("--precision", type=float, default=VerifyOptions.precision, show_default=True,
+@click.option("--max-boxes", type=click.IntRange(min=1), default=None,
+              help="stop a property after bounding this many boxes")
+@click.option("--precision", type=_SHARE, default=VerifyOptions.precision, show_default=True,
               help="stop once upper - lower violation rate <= this")
 @click.option("--decide", is_flag=True, help="stop at the first counterexample or the proof")
 @click.option("--complete", is_flag=True,
               help="decide boxes left at --max-depth exactly with a MILP (ReLU networks; HiGHS via cvxpy)")
-@click.option("--seed", type=int, default=0, show_default=True, help="seed of the sampling")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="seed of the sampling")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
-              help="processes that bound each batch  [default: every core on Linux, else 1]")
+              help="processes that bound each batch, at most the cores  [default: every core on Linux, else 1]")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="write a JSON report here")
 @click.option("--vnncomp-result", "vnncomp_path", type=click.Path(dir_okay=False),
               help="write a VNN-COMP result file (unsat, sat with the counterexample, unknown, timeout); "
@@ -117,16 +245,15 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     """Check every property of PROPS (.yaml, .yml or .vnnlib) on MODEL (.onnx).
 
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
-    2 bad input.
+    2 bad input, 4 internal error, 130 interrupted before any result.
     """
-    try:
-        opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
-                             max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
-                             complete=complete, seed=seed, jobs=jobs).check()
-        net = nnverify.load_model(model)
-        properties = nnverify.load_properties(props, net)
-    except NNVerifyError as e:
-        _fail(str(e))
+    _writable(json_path, "--json")
+    _writable(vnncomp_path, "--vnncomp-result")
+    opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
+                         max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
+                         complete=complete, seed=seed, jobs=_jobs(jobs, quiet)).check()
+    net = nnverify.load_model(model)
+    properties = nnverify.load_properties(props, net)
     progress = _Progress(not quiet)
     table = _Table([p.name for p in properties])
     if not quiet:
@@ -138,29 +265,25 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
             click.echo(table.line(_row(result)))
 
     try:
-        report = run_check(net, props, opts, on_result=on_result, progress=progress.for_property)
-    except NNVerifyError as e:
+        report = run_check(net, properties, opts, on_result=on_result, progress=progress.for_property)
+    except PropertyError as e:  # found by the search (boxes that fix different inputs ...): name the file
+        raise PropertyError(f"{props}: {e}") from None
+    finally:
         progress.clear()
-        _fail(str(e))
-    except KeyboardInterrupt:  # outside the search itself (which stops cleanly): nothing sound to show
-        progress.clear()
-        click.echo("interrupted", err=True)
-        sys.exit(130)
-    progress.clear()
-    report = type(report)(str(model), str(props), report.options, report.results, report.interrupted)
+    report = dataclasses.replace(report, model=str(model), properties_file=str(props))
     if not quiet:
         _summary(report)
     outputs = []
     if json_path:
-        outputs.append((json_path, "the JSON report", lambda f: json.dump(report.to_json(), f, indent=2)))
+        outputs.append((json_path, "--json", lambda f: json.dump(report.to_json(), f, indent=2)))
     if vnncomp_path:
-        outputs.append((vnncomp_path, "the VNN-COMP result", lambda f: f.write(result_text(report))))
-    for path, what, write in outputs:
+        outputs.append((vnncomp_path, "--vnncomp-result", lambda f: f.write(result_text(report))))
+    for path, flag, write in outputs:
         try:
             with open(path, "w") as f:
                 write(f)
         except OSError as e:
-            _fail(f"{path}: cannot write {what} ({e.strerror})")
+            raise OptionsError(f"{flag} {path}: cannot write here ({e.strerror or e})") from None
     sys.exit(report.exit_code)
 
 
@@ -193,10 +316,24 @@ def _input_index(value: str, names: list, n: int, flag: str) -> int:
         i = int(value)
     except ValueError:
         known = f"; the property file names {', '.join(names)}" if names else ""
-        raise NNVerifyError(f"{flag} {value!r} is neither an input index nor an input name{known}") from None
+        raise OptionsError(f"{flag} {value!r} is neither an input index nor an input name{known}") from None
     if not 0 <= i < n:
-        raise NNVerifyError(f"{flag} {i} is out of range: the model has {n} inputs (0..{n - 1})")
+        raise OptionsError(f"{flag} {i} is out of range: the model has {n} inputs (0..{n - 1})")
     return i
+
+
+def _image_output(output) -> None:
+    """Refuse ``-o`` before the map is computed: an unknown image suffix, no matplotlib, or a path that
+    cannot be written."""
+    suffix = Path(output).suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise OptionsError(f"--output {output}: expected a {', '.join(IMAGE_SUFFIXES)} file, got "
+                           f"{repr(suffix) if suffix else 'no suffix'}")
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise OptionsError("drawing a map needs matplotlib: pip install matplotlib") from None
+    _writable(output, "--output")
 
 
 @main.command("map")
@@ -208,8 +345,8 @@ def _input_index(value: str, names: list, n: int, flag: str) -> int:
 @click.option("--fix", multiple=True, metavar="INPUT=VALUE",
               help="fix another input (default: the centre of the property's box); repeatable")
 @click.option("--method", default=VerifyOptions.method, show_default=True, type=click.Choice(sorted(METHODS)))
-@click.option("--timeout", type=float, default=VerifyOptions.timeout, show_default=True, help="seconds")
-@click.option("--precision", type=float, default=1e-3, show_default=True,
+@click.option("--timeout", type=_SECONDS, default=VerifyOptions.timeout, show_default=True, help="seconds")
+@click.option("--precision", type=_SHARE, default=1e-3, show_default=True,
               help="stop once the undecided share of the map is below this")
 @click.option("--output", "-o", type=click.Path(dir_okay=False), required=True,
               help="image to write (.png, .pdf, .svg)")
@@ -219,37 +356,36 @@ def map_command(model, props, name, x, y, fix, method, timeout, precision, outpu
     from nnverify.maps import UNKNOWN, VIOLATED, plot_map, violation_map
     from nnverify.yaml_spec import input_names
 
-    try:
-        net = nnverify.load_model(model)
-        properties = nnverify.load_properties(props, net)
-        names = input_names(props)
-        if name is None:
-            prop = properties[0]
-        else:
-            prop = next((p for p in properties if p.name == name), None)
-            if prop is None:
-                raise NNVerifyError(f"no property named {name!r} in {props}; it has "
-                                    f"{', '.join(p.name for p in properties)}")
-        dims = (_input_index(x, names, net.n_inputs, "--x"), _input_index(y, names, net.n_inputs, "--y"))
-        fixed = {}
-        for item in fix:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise NNVerifyError(f"--fix {item!r}: expected INPUT=VALUE")
-            try:
-                fixed[_input_index(key.strip(), names, net.n_inputs, "--fix")] = float(value)
-            except ValueError:
-                raise NNVerifyError(f"--fix {item!r}: {value!r} is not a number") from None
-        vmap = violation_map(net, prop, dims, fixed, method=method, timeout=timeout, precision=precision)
-        import matplotlib
+    _image_output(output)
+    net = nnverify.load_model(model)
+    properties = nnverify.load_properties(props, net)
+    names = input_names(props)
+    if name is None:
+        prop = properties[0]
+    else:
+        prop = next((p for p in properties if p.name == name), None)
+        if prop is None:
+            raise OptionsError(f"--property: no property named {name!r} in {props}; it has "
+                               f"{', '.join(p.name for p in properties)}")
+    dims = (_input_index(x, names, net.n_inputs, "--x"), _input_index(y, names, net.n_inputs, "--y"))
+    fixed = {}
+    for item in fix:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise OptionsError(f"--fix {item!r}: expected INPUT=VALUE")
+        try:
+            fixed[_input_index(key.strip(), names, net.n_inputs, "--fix")] = float(value)
+        except ValueError:
+            raise OptionsError(f"--fix {item!r}: {value!r} is not a number") from None
+    vmap = violation_map(net, prop, dims, fixed, method=method, timeout=timeout, precision=precision)
+    import matplotlib
 
-        matplotlib.use("Agg")
-        ax = plot_map(vmap, names=names or None)
+    matplotlib.use("Agg")
+    ax = plot_map(vmap, names=names or None)
+    try:
         ax.figure.savefig(output, dpi=150, bbox_inches="tight")
-    except NNVerifyError as e:
-        _fail(str(e))
-    except ImportError:
-        _fail("drawing a map needs matplotlib: pip install matplotlib")
+    except OSError as e:
+        raise OptionsError(f"--output {output}: cannot write here ({e.strerror or e})") from None
     label = [names[d] if names else f"input {d}" for d in dims]
     click.echo(f"{prop.name} over {label[0]} x {label[1]}: violated {vmap.area(VIOLATED):.2%}, "
                f"unknown {vmap.area(UNKNOWN):.2%}, safe {1 - vmap.area(VIOLATED) - vmap.area(UNKNOWN):.2%} "
@@ -260,10 +396,7 @@ def map_command(model, props, name, x, y, fix, method, timeout, precision, outpu
 @click.argument("model", type=click.Path(dir_okay=False))
 def info(model):
     """Print the layers, shapes and parameter count of MODEL."""
-    try:
-        click.echo(describe(nnverify.load_model(model)))
-    except NNVerifyError as e:
-        _fail(str(e))
+    click.echo(describe(nnverify.load_model(model)))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ verification. Forking (Linux) is what makes this safe to switch on by default: t
 the loaded modules and never re-import the user's ``__main__``, which ``spawn`` and ``forkserver`` do
 (a script that calls ``verify`` without an ``if __name__ == "__main__"`` guard would run again in
 every worker). Elsewhere the default is one process; ``jobs=N`` asks for more anyway. Workers ignore
-SIGINT, so Ctrl-C reaches the search alone, which stops with its sound partial result. Each process,
+SIGINT, so Ctrl-C reaches the search alone, which stops with its sound partial result; SIGTERM ends a
+worker, and on Linux a worker ends with the process that forked it, however that one ends. Each process,
 this one included while a parallel search runs, is held to one BLAS thread (threadpoolctl): two
 processes with a BLAS thread pool each on two cores are slower than one process.
 """
@@ -19,10 +20,12 @@ processes with a BLAS thread pool each on two cores are slower than one process.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
@@ -47,8 +50,20 @@ def default_jobs() -> int:
     return max(len(os.sched_getaffinity(0)), 1)
 
 
-def _init_worker():
+def _init_worker(parent: int, watch_parent: bool):
+    """Set up a worker: Ctrl-C is the parent's business, SIGTERM ends the worker at once (not the
+    handler a CLI may have installed in the parent), and on Linux the worker dies with the process
+    that forked it (``PR_SET_PDEATHSIG``: no orphan even when the parent is killed outright). That
+    signal follows the forking *thread*, so it is asked for only when the main thread forked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if watch_parent and sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl
+            pass
+        if os.getppid() != parent:  # the parent died before the line above
+            os._exit(0)
     threadpool_limits(1, user_api="blas")
 
 
@@ -57,7 +72,10 @@ def _get_pool(workers: int):
     if _pool is None or _pool_workers < workers:
         shutdown()
         ctx = multiprocessing.get_context("fork")
-        _pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+        # the workers are forked by this thread, at the first submit, which follows at once
+        watch = threading.current_thread() is threading.main_thread()
+        _pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                    initargs=(os.getpid(), watch))
         _pool_workers = workers
     return _pool
 

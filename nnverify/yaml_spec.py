@@ -9,45 +9,45 @@
         output: {not_argmax: left}
 
 Errors name the file, the line, the property and the field, and suggest the nearest known key.
+Whatever a file says, the work of reading it is bounded: the file's size, the nesting of its
+conditions, what its YAML aliases expand to and the alternatives of its unsafe sets are capped
+(the constants below; docs/properties.md, "Limits").
 """
 
 from __future__ import annotations
 
 import difflib
+import math
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from nnverify.errors import PropertyError
-from nnverify.spec import All, Any, Argmax, Box, Greater, InRange, Linear, NotArgmax, Property
+from nnverify.spec import (
+    MAX_ALTERNATIVES,
+    All,
+    Any,
+    Argmax,
+    Box,
+    Greater,
+    InRange,
+    Linear,
+    NotArgmax,
+    Property,
+)
+from nnverify.yaml_reader import MAX_VALUES, load_yaml, show
 
 FILE_KEYS = ("input_names", "output_names", "properties")
 PROPERTY_KEYS = ("name", "description", "inputs", "boxes", "output")
 CONDITION_KEYS = ("greater", "argmax", "not_argmax", "range", "linear", "all", "any")
 
-
-class _Map(dict):
-    line = 0
-
-
-class _Loader(yaml.SafeLoader):
-    pass
+MAX_DEPTH = 64  #: output conditions nested deeper than this (all/any in all/any ...) are refused
+MAX_CONDITIONS = 100_000  #: conditions in one property's output, counted after YAML aliases
+MAX_NAME = 200  #: characters of a property name
+MAX_DESCRIPTION = 10_000  #: characters of a description
 
 
-def _mapping(loader, node):
-    loader.flatten_mapping(node)
-    out = _Map()
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        if key in out:
-            raise PropertyError(f"line {key_node.start_mark.line + 1}: the key {key!r} appears twice")
-        out[key] = loader.construct_object(value_node, deep=True)
-    out.line = node.start_mark.line + 1
-    return out
-
-
-_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+# ---- the format ----
 
 
 class _Ctx:
@@ -55,6 +55,8 @@ class _Ctx:
         self.path, self.n_in, self.n_out = path, n_inputs, n_outputs
         self.in_names, self.out_names = input_names, output_names
         self.prop, self.line = None, 0
+        self.values = MAX_VALUES  # left to read in this file
+        self.conditions = 0  # read in this property
 
     def fail(self, msg, line=None):
         where = f"{self.path}"
@@ -65,37 +67,71 @@ class _Ctx:
             where += f": property {self.prop!r}"
         raise PropertyError(f"{where}: {msg}")
 
+    def spend(self, n):
+        self.values -= n
+        if self.values < 0:
+            self.fail(f"the file expands to more than {MAX_VALUES} input bounds and conditions "
+                      "(YAML aliases repeat what they name)")
+
     def keys(self, mapping, allowed, what):
         for key in mapping:
             if key not in allowed:
                 near = difflib.get_close_matches(str(key), allowed, n=1)
                 hint = f"; did you mean {near[0]!r}?" if near else f"; expected one of {', '.join(allowed)}"
-                self.fail(f"unknown key {key!r} in {what}{hint}", getattr(mapping, "line", 0))
+                self.fail(f"unknown key {show(key)} in {what}{hint}", getattr(mapping, "line", 0))
+
+    def names(self, data, key, size):
+        names = data.get(key, [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            self.fail(f"'{key}' must be a list of names, got {show(names)}")
+        dup = _first_duplicate(names)
+        if dup is not None:
+            self.fail(f"'{key}' names {dup!r} twice")
+        if names and len(names) != size:
+            self.fail(f"'{key}' lists {len(names)} names but the model has {size}")
+        if key == "input_names" and "default" in names:
+            self.fail("'default' cannot be an input name: in 'inputs' it stands for the inputs not named")
+        return names
 
     def index(self, ref, names, size, what):
         if isinstance(ref, bool) or not isinstance(ref, (int, str)):
-            self.fail(f"{what} {ref!r} must be an index or a name")
+            self.fail(f"{what} {show(ref)} must be an index or a name")
         if isinstance(ref, str):
             if ref not in names:
                 near = difflib.get_close_matches(ref, names, n=1)
                 hint = f"; did you mean {near[0]!r}?" if near else (
                     f"; known names: {', '.join(names)}" if names else f"; no {what}_names are declared")
-                self.fail(f"unknown {what} name {ref!r}{hint}")
+                self.fail(f"unknown {what} name {show(ref)}{hint}")
             return names.index(ref)
         if not 0 <= ref < size:
-            self.fail(f"{what} index {ref} is out of range: the model has {size} {what}s (0..{size - 1})")
+            self.fail(f"{what} index {show(ref)} is out of range: the model has {size} {what}s (0..{size - 1})")
         return ref
+
+    def indices(self, refs, names, size, what):
+        """Indices of a mapping's keys or a list's items, none given twice (by name and by index)."""
+        seen = {}
+        for ref in refs:
+            i = self.index(ref, names, size, what)
+            if i in seen:
+                how = "" if seen[i] == ref else f" (as {show(seen[i])} and as {show(ref)})"
+                self.fail(f"{what} {i} is given twice{how}")
+            seen[i] = ref
+            yield i, ref
 
     def number(self, v, what):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(f"{what} must be a number, got {v!r}")
-        if not np.isfinite(v):
-            self.fail(f"{what} must be finite, got {v}")
-        return float(v)
+            self.fail(f"{what} must be a number, got {show(v)}")
+        try:
+            x = float(v)
+        except OverflowError:
+            x = math.inf
+        if not math.isfinite(x):
+            self.fail(f"{what} must be finite, got {show(v, limit=20)}")
+        return x
 
     def interval(self, v, what):
         if not (isinstance(v, (list, tuple)) and len(v) == 2):
-            self.fail(f"{what} must be a pair [lo, hi], got {v!r}")
+            self.fail(f"{what} must be a pair [lo, hi], got {show(v)}")
         lo, hi = self.number(v[0], f"{what} lower bound"), self.number(v[1], f"{what} upper bound")
         if lo > hi:
             self.fail(f"{what}: lower bound {lo} is above upper bound {hi}")
@@ -103,6 +139,7 @@ class _Ctx:
 
     # ---- inputs ----
     def box(self, spec) -> Box:
+        self.spend(self.n_in)
         lo, hi = np.full(self.n_in, np.nan), np.full(self.n_in, np.nan)
         if isinstance(spec, list):
             if len(spec) != self.n_in:
@@ -111,43 +148,67 @@ class _Ctx:
                 lo[i], hi[i] = self.interval(v, f"input {i}")
         elif isinstance(spec, dict):
             default = spec.get("default")
-            for key, v in spec.items():
-                if key == "default":
-                    continue
-                i = self.index(key, self.in_names, self.n_in, "input")
-                lo[i], hi[i] = self.interval(v, f"input {key}")
+            for i, key in self.indices((k for k in spec if k != "default"), self.in_names, self.n_in, "input"):
+                lo[i], hi[i] = self.interval(spec[key], f"input {key}")
             if default is not None:
                 d = self.interval(default, "default")
                 lo[np.isnan(lo)], hi[np.isnan(hi)] = d
             missing = np.flatnonzero(np.isnan(lo))
             if missing.size:
-                self.fail(f"inputs {missing.tolist()} have no bounds; give them or a 'default'")
+                shown = ", ".join(str(int(i)) for i in missing[:10]) + (", ..." if missing.size > 10 else "")
+                self.fail(f"inputs [{shown}] have no bounds; give them or a 'default'")
         else:
-            self.fail(f"inputs must be a list of [lo, hi] or a mapping from input to [lo, hi], got {spec!r}")
+            self.fail(f"inputs must be a list of [lo, hi] or a mapping from input to [lo, hi], got {show(spec)}")
         return Box(lo, hi)
 
     # ---- outputs ----
     def out(self, ref):
         return self.index(ref, self.out_names, self.n_out, "output")
 
-    def condition(self, spec):
+    def condition(self, spec, depth=1):
+        """The condition and the number of alternatives of its unsafe set (computed before it is built)."""
+        self.conditions += 1
+        if self.conditions > MAX_CONDITIONS:
+            self.fail(f"its output condition expands to more than {MAX_CONDITIONS} conditions "
+                      "(YAML aliases repeat what they name)")
+        self.spend(1)
         if not isinstance(spec, dict) or len(spec) != 1:
-            self.fail(f"an output condition is a mapping with one of the keys {', '.join(CONDITION_KEYS)}, got {spec!r}")
+            self.fail(f"an output condition is a mapping with one of the keys {', '.join(CONDITION_KEYS)}, "
+                      f"got {show(spec)}")
         self.keys(spec, CONDITION_KEYS, "the output condition")
         (kind, v), = spec.items()
         self.line = getattr(spec, "line", self.line)
         if kind in ("all", "any"):
             if not isinstance(v, list) or not v:
-                self.fail(f"'{kind}' needs a non-empty list of conditions")
-            parts = tuple(self.condition(c) for c in v)
-            return All(parts) if kind == "all" else Any(parts)
+                self.fail(f"'{kind}' needs a non-empty list of conditions, got {show(v)}")
+            if depth >= MAX_DEPTH:
+                self.fail(f"output conditions are nested more than {MAX_DEPTH} levels deep")
+            parts = [self.condition(c, depth + 1) for c in v]
+            counts = [n for _, n in parts]
+            n = sum(counts) if kind == "all" else math.prod(counts)
+            if n > MAX_ALTERNATIVES:
+                self.fail(f"the unsafe set of this '{kind}' has {n} alternatives (an 'all' has the sum of its "
+                          f"conditions', an 'any' the product), more than the {MAX_ALTERNATIVES} allowed")
+            conds = tuple(c for c, _ in parts)
+            return (All(conds) if kind == "all" else Any(conds)), n
+        cond = self.leaf(kind, v)
+        try:
+            return cond, len(cond.unsafe(self.n_out))
+        except PropertyError as e:
+            self.fail(str(e))
+
+    def leaf(self, kind, v):
         if kind in ("argmax", "not_argmax"):
             among = ()
             if isinstance(v, dict):
                 self.keys(v, ("output", "among"), f"'{kind}'")
                 if "output" not in v:
                     self.fail(f"'{kind}' needs an 'output'")
-                among = tuple(self.out(r) for r in v.get("among", ()))
+                refs = v.get("among", [])
+                if not isinstance(refs, list):
+                    self.fail(f"'among' must be a list of outputs, got {show(refs)}")
+                self.spend(len(refs))
+                among = tuple(i for i, _ in self.indices(refs, self.out_names, self.n_out, "output"))
                 v = v["output"]
             cls = Argmax if kind == "argmax" else NotArgmax
             return cls(self.out(v), among)
@@ -178,21 +239,39 @@ class _Ctx:
         if isinstance(coef, list):
             if len(coef) != self.n_out:
                 self.fail(f"'linear' lists {len(coef)} coefficients but the model has {self.n_out} outputs")
+            self.spend(len(coef))
             a = np.array([self.number(c, "coefficient") for c in coef])
         elif isinstance(coef, dict) and coef:
-            for k, c in coef.items():
-                a[self.out(k)] += self.number(c, "coefficient")
+            self.spend(len(coef))
+            for i, k in self.indices(coef, self.out_names, self.n_out, "output"):
+                a[i] = self.number(coef[k], "coefficient")
         else:
             self.fail("'linear' needs 'coefficients', a list or a mapping from output to number")
-        return Linear(tuple(a), self.number(v.get("greater_than", 0.0), "greater_than"))
+        return Linear(tuple(float(c) for c in a), self.number(v.get("greater_than", 0.0), "greater_than"))
+
+    def text(self, spec, key, limit):
+        v = spec[key]
+        if not isinstance(v, str):
+            self.fail(f"'{key}' must be a string, got {show(v)}; quote it to write a number as one")
+        if len(v) > limit:
+            self.fail(f"'{key}' is {len(v)} characters long; at most {limit} are allowed")
+        return v
 
     def parse_property(self, spec, k):
-        self.prop, self.line = None, getattr(spec, "line", 0)
+        self.prop, self.line, self.conditions = None, getattr(spec, "line", 0), 0
         if not isinstance(spec, dict):
-            self.fail(f"property {k} must be a mapping with name, inputs and output, got {spec!r}")
-        name = spec.get("name", f"property_{k}")
-        self.prop = str(name)
+            self.fail(f"property {k} must be a mapping with name, inputs and output, got {show(spec)}")
+        if "name" in spec:
+            name = self.text(spec, "name", MAX_NAME)
+            if not name.strip():
+                self.fail("'name' must not be empty")
+            if any(c in name for c in "\r\n\t"):
+                self.fail(f"'name' {show(name)} must be on one line")
+        else:
+            name = f"property_{k}"
+        self.prop = name
         self.keys(spec, PROPERTY_KEYS, "a property")
+        description = self.text(spec, "description", MAX_DESCRIPTION) if "description" in spec else ""
         if ("inputs" in spec) == ("boxes" in spec):
             self.fail("give either 'inputs' (one box) or 'boxes' (a list of boxes)")
         if "output" not in spec:
@@ -201,46 +280,55 @@ class _Ctx:
             boxes = (self.box(spec["inputs"]),)
         else:
             if not isinstance(spec["boxes"], list) or not spec["boxes"]:
-                self.fail("'boxes' must be a non-empty list of input boxes")
+                self.fail(f"'boxes' must be a non-empty list of input boxes, got {show(spec['boxes'])}")
             boxes = tuple(self.box(b) for b in spec["boxes"])
-        cond = self.condition(spec["output"])
+        cond, _ = self.condition(spec["output"])
         try:
-            return Property.of(self.prop, boxes, cond, self.n_out, str(spec.get("description", "")))
+            return Property.of(self.prop, boxes, cond, self.n_out, description)
         except PropertyError as e:
             self.fail(str(e))
+
+
+def _first_duplicate(names):
+    """The first name that appears twice (None if none): one pass, with a set."""
+    seen = set()
+    for n in names:
+        if n in seen:
+            return n
+        seen.add(n)
+    return None
+
+
+def _file_keys(ctx, data, n_inputs, n_outputs):
+    """The list of properties of a document, its names checked and put in ``ctx``."""
+    if data is None:
+        ctx.fail("the file is empty; expected a mapping with 'properties' or a list of properties")
+    if isinstance(data, dict):
+        ctx.keys(data, FILE_KEYS, "the file")
+        ctx.in_names = ctx.names(data, "input_names", n_inputs)
+        ctx.out_names = ctx.names(data, "output_names", n_outputs)
+        if "properties" not in data:
+            ctx.fail("the file has no 'properties' (a non-empty list of properties)")
+        props = data["properties"]
+        if not isinstance(props, list):
+            ctx.fail(f"'properties' must be a non-empty list of properties, got {show(props)}", data.line)
+        if not props:
+            ctx.fail("no properties: expected a non-empty list under 'properties'", data.line)
+        return props
+    if not isinstance(data, list):
+        ctx.fail(f"expected a mapping with 'properties' or a list of properties, got {show(data)}")
+    if not data:
+        ctx.fail("no properties: the list is empty")
+    return data
 
 
 def read_yaml(path, n_inputs: int, n_outputs: int) -> tuple:
     """Read the properties of a YAML file for a model with the given input and output sizes."""
     path = Path(path)
-    if not path.exists():
-        raise PropertyError(f"{path}: no such file")
-    try:
-        data = yaml.load(path.read_text(), Loader=_Loader)
-    except PropertyError as e:
-        raise PropertyError(f"{path}: {e}") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark else ""
-        raise PropertyError(f"{path}{line}: not valid YAML ({getattr(e, 'problem', None) or e})") from None
     ctx = _Ctx(path, n_inputs, n_outputs, [], [])
-    if isinstance(data, dict):
-        ctx.keys(data, FILE_KEYS, "the file")
-        for key, size, attr in (("input_names", n_inputs, "in_names"), ("output_names", n_outputs, "out_names")):
-            names = data.get(key, [])
-            if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-                ctx.fail(f"'{key}' must be a list of names")
-            if names and len(names) != size:
-                ctx.fail(f"'{key}' lists {len(names)} names but the model has {size}")
-            setattr(ctx, attr, names)
-        props = data.get("properties")
-    else:
-        props = data
-    if not isinstance(props, list) or not props:
-        ctx.fail("no properties: expected a non-empty list under 'properties'")
+    props = _file_keys(ctx, load_yaml(path), n_inputs, n_outputs)
     out = tuple(ctx.parse_property(p, k) for k, p in enumerate(props))
-    names = [p.name for p in out]
-    dup = next((n for n in names if names.count(n) > 1), None)
+    dup = _first_duplicate(p.name for p in out)
     if dup is not None:
         raise PropertyError(f"{path}: two properties are named {dup!r}")
     return out
@@ -249,14 +337,13 @@ def read_yaml(path, n_inputs: int, n_outputs: int) -> tuple:
 def input_names(path) -> list:
     """The ``input_names`` a YAML property file declares ([] for none, or for a VNN-LIB file)."""
     path = Path(path)
-    if path.suffix.lower() not in (".yaml", ".yml") or not path.exists():
+    if path.suffix.lower() not in (".yaml", ".yml"):
         return []
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError:
+    data = load_yaml(path)
+    if not isinstance(data, dict) or "input_names" not in data:
         return []
-    names = data.get("input_names", []) if isinstance(data, dict) else []
-    return [str(n) for n in names] if isinstance(names, list) else []
+    size = len(data["input_names"]) if isinstance(data["input_names"], list) else 0
+    return _Ctx(path, size, 0, [], []).names(data, "input_names", size)
 
 
 def load_properties(path, net) -> tuple:
@@ -272,5 +359,8 @@ def load_properties(path, net) -> tuple:
     else:
         raise PropertyError(f"{path}: expected a .yaml, .yml or .vnnlib property file")
     for p in props:
-        p.check_model(net)
+        try:
+            p.check_model(net)
+        except PropertyError as e:
+            raise PropertyError(f"{path}: {e}") from None
     return props
