@@ -18,10 +18,10 @@ from nnverify.check import check
 from nnverify.engine import VerifyOptions, verify
 from nnverify.errors import NNVerifyError
 from nnverify.load import load_model
+from nnverify.maps import ViolationMap, violation_map
 from nnverify.network import Network
 from nnverify.result import Result, Status
 from nnverify.spec import Box, Property
-from nnverify.maps import ViolationMap, violation_map
 from nnverify.yaml_spec import load_properties
 
 __all__ = [

@@ -21,7 +21,7 @@ from nnverify.errors import OptionsError, PropertyError
 from nnverify.fparith import valid
 from nnverify.interval import interval_bounds
 from nnverify.linear import linear_bounds
-from nnverify.network import Dense, Network, compose
+from nnverify.network import Dense, FusionOverflow, Network, compose
 
 
 class _Valid:
@@ -100,7 +100,10 @@ def margin_layers(net: Network, A, b) -> tuple:
     spec = Dense(np.asarray(A, dtype=np.float64), -np.asarray(b, dtype=np.float64))
     layers = list(net.layers)
     if isinstance(layers[-1], Dense):
-        layers[-1] = compose(layers[-1], spec)
-    else:
-        layers.append(spec)
+        try:
+            layers[-1] = compose(layers[-1], spec)
+            return tuple(layers)
+        except FusionOverflow:  # kept as a layer of its own: the bound methods take two affine layers in a row
+            pass
+    layers.append(spec)
     return tuple(layers)

@@ -217,6 +217,19 @@ def compose(first: Dense, second: Dense) -> Dense:
     if first.out_size != second.in_size:
         raise ModelError(f"cannot compose a layer of {first.out_size} outputs with one of {second.in_size} inputs")
     k = first.out_size
+    with np.errstate(over="ignore", invalid="ignore"):
+        W, b, w_err, b_err = _fused(first, second, k)
+    if not all(np.all(np.isfinite(a)) for a in (W, b, w_err, b_err)):
+        raise FusionOverflow(f"fusing a layer of {first.in_size} -> {k} with one of {k} -> {second.out_size} "
+                             "overflows")
+    return Dense(W, b, w_err, b_err)
+
+
+class FusionOverflow(ArithmeticError):
+    """Two affine layers whose product, or its error terms, overflow: keep them apart."""
+
+
+def _fused(first, second, k):
     W = second.W @ first.W
     b = second.W @ first.b + second.b
     A2 = np.abs(second.W)
@@ -233,7 +246,7 @@ def compose(first: Dense, second: Dense) -> Dense:
     # each entry of W may lose (k + 2) ETA to underflow; w_err bounds a row's error sum over the inputs
     w_err = w_err * SLACK + (0.0 if exact_product else (k + 2) * ETA * first.in_size)
     b_err = b_err * SLACK + (k + 2) * ETA
-    return Dense(W, b, w_err, b_err)
+    return W, b, w_err, b_err
 
 
 def _is_identity(W) -> bool:
@@ -241,13 +254,16 @@ def _is_identity(W) -> bool:
 
 
 def simplify(layers) -> tuple:
-    """Fuse every run of consecutive Dense layers into one."""
+    """Fuse every run of consecutive Dense layers into one (two whose fusion overflows stay apart)."""
     out = []
     for layer in layers:
         if isinstance(layer, Dense) and out and isinstance(out[-1], Dense):
-            out[-1] = compose(out[-1], layer)
-        else:
-            out.append(layer)
+            try:
+                out[-1] = compose(out[-1], layer)
+                continue
+            except FusionOverflow:
+                pass
+        out.append(layer)
     return tuple(out)
 
 

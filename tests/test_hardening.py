@@ -19,7 +19,7 @@ from nnverify.ledger import InvariantError, check_invariants
 from nnverify.network import Dense, Network, ReLU, simplify
 from nnverify.relax import relu_slopes
 from nnverify.result import Status
-from nnverify.spec import Box, Greater, InRange, Property
+from nnverify.spec import Box, Greater, InRange, Linear, Property
 from nnverify.volume import Domain, ExactSum, disjoint, midpoint, uniform
 
 
@@ -240,3 +240,18 @@ def test_an_overflowing_centre_is_no_bound():
     for method in METHODS:
         m_lo, m_hi = nnverify.bounds(net, lo, hi, method=method)
         assert m_lo[0] < np.inf and m_hi[0] > -np.inf, method
+
+
+def test_affine_layers_whose_fusion_overflows_stay_apart():
+    """1e200 * 1e200 overflows: fusing the two layers (or the property's 1e200 into the last one) was
+    refused as 'a weight that is NaN or infinite', though the real network is fine."""
+    net = Network(simplify([Dense([[1e200]], [0.0]), Dense([[1e-200]], [0.0]), ReLU(), Dense([[1e200]], [0.0])]))
+    assert len(net.layers) == 3  # the first two fuse (to 1), the last stays
+    net = Network(simplify([Dense([[1e200]], [0.0]), Dense([[1e200]], [0.0])]))
+    assert len(net.layers) == 2
+    # y = 1e400 x > 0 holds, but its bounds overflow to +inf, which proves nothing: unknown, never violated
+    r = nnverify.verify(net, Property.of("p", Box([0.5], [1.0]), InRange(0, lo=0.0), 1), max_boxes=2000, jobs=1)
+    assert r.status is Status.UNKNOWN and r.violation_rate.lower == 0.0
+    net = Network((Dense([[1e-200]], [0.0]), ReLU(), Dense([[1e200]], [0.0])))  # y = x
+    r = nnverify.verify(net, Property.of("p", Box([0.5], [1.0]), Linear((1e200,), 0.0), 1), max_boxes=2000, jobs=1)
+    assert r.status is Status.VERIFIED  # 1e200 y > 0, once the property is kept apart from the last layer
