@@ -167,7 +167,10 @@ def _backward(layers, data, lam, lower, upper):
     raw = val + c
     out = down(down(raw) - err)
     # an overflow says nothing about the sign (and down(inf) would be finite): no bound
-    return np.where(np.isfinite(raw) & np.isfinite(err), out, -np.inf), lam
+    with np.errstate(over="ignore", invalid="ignore"):
+        if not np.isfinite(np.sum(raw) + np.sum(err)):
+            out = np.where(np.isfinite(raw) & np.isfinite(err), out, -np.inf)
+    return out, lam
 
 
 def _refine(layers, data, k, z, lower, upper, chunk: int = 512):

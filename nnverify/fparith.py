@@ -46,7 +46,9 @@ def valid(lower, upper):
     end that is NaN or ``+inf``, an upper end that is NaN or ``-inf``. Such ends come from overflow
     (a sum whose terms overflow, ``inf - inf``, or a fused multiply-add that turns ``inf + (-huge)``
     into ``inf`` while the exact sum is negative), and they say nothing about the sign of the value."""
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
+        if np.isfinite(np.sum(lower)) and np.isfinite(np.sum(upper)):  # the common case: all finite
+            return lower, upper
         lower = np.where(np.isnan(lower) | (lower == np.inf), -np.inf, lower)
         upper = np.where(np.isnan(upper) | (upper == -np.inf), np.inf, upper)
     return lower, upper
