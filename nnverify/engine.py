@@ -309,7 +309,7 @@ class _Search:
                     self.attack(lo, hi)
                     if self.cex is not None or self.stop_reason() == "timeout":
                         break
-            batch = self.memory_batch(min(self.opts.batch_size, 256))
+            batch = self.memory_batch(min(self.opts.batch_size, 32))  # then sized by what a box costs
             while (reason := self.stop_reason()) is None:
                 inflight = self.frontier.pop(batch)
                 t0 = time.perf_counter()
@@ -343,7 +343,8 @@ class _Search:
         allowed = target
         if self.opts.timeout is not None:
             allowed = min(allowed, max(self.opts.timeout - self.elapsed(), 0.0))
-        return self.memory_batch(min(self.opts.batch_size, max(16, allowed / per_box)))
+        least = 16 if allowed >= target else 1  # near the timeout, as few boxes as the time left allows
+        return self.memory_batch(min(self.opts.batch_size, max(least, allowed / per_box)))
 
     def step(self, lower, upper, depth, known):
         spec, opts = self.spec, self.opts
