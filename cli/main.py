@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from pathlib import Path
 
 import click
@@ -128,7 +129,9 @@ class _Group(click.Group):
         ctx = None
         try:
             ctx = self.make_context(prog_name, args, **extra)
-            with ctx:
+            with ctx, warnings.catch_warnings():
+                # numpy's overflow warnings are expected at the edges (and handled: they prove nothing)
+                warnings.simplefilter("ignore", RuntimeWarning)
                 self.invoke(ctx)
             return 0
         except click.exceptions.Exit as e:
@@ -175,6 +178,22 @@ def main(debug):
     Exit codes: 0 all verified, 1 some property violated, 3 none violated but some unknown, 2 bad
     input, 4 internal error (a bug: please report it), 130 interrupted before any result.
     """
+
+
+def _distinct_outputs(outputs, inputs) -> None:
+    """Refuse an output path that is one of the run's inputs, or the path of another output."""
+    seen = {}
+    for path in inputs:
+        seen[os.path.realpath(path)] = None
+    for path, flag in outputs:
+        if path is None:
+            continue
+        key = os.path.realpath(path)
+        if key in seen:
+            other = seen[key]
+            raise OptionsError(f"{flag} {path}: " + ("it is an input of this run" if other is None else
+                                                    f"it is also the path of {other}"))
+        seen[key] = flag
 
 
 def _writable(path, flag: str) -> None:
@@ -247,6 +266,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
     2 bad input, 4 internal error, 130 interrupted before any result.
     """
+    _distinct_outputs(((json_path, "--json"), (vnncomp_path, "--vnncomp-result")), (model, props))
     _writable(json_path, "--json")
     _writable(vnncomp_path, "--vnncomp-result")
     opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,

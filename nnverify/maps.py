@@ -93,6 +93,10 @@ def violation_map(net, prop: Property, dims=(0, 1), fixed=None, box: int = 0,
     dims = tuple(int(d) if isinstance(d, (int, np.integer)) else d for d in dims)
     point = _slice(prop, dims, fixed, box)
     b = prop.domain[box]
+    flat = [d for d in dims if b.lower[d] == b.upper[d]]
+    if flat:
+        raise PropertyError(f"property {prop.name!r} fixes input {flat[0]} (its box is [{b.lower[flat[0]]}, "
+                            f"{b.upper[flat[0]]}]): a map needs two inputs that vary")
     lo, hi = point.copy(), point.copy()
     lo[list(dims)], hi[list(dims)] = b.lower[list(dims)], b.upper[list(dims)]
     sliced = Property(prop.name, (Box(lo, hi),), prop.unsafe, prop.description)

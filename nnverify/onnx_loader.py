@@ -21,6 +21,8 @@ from nnverify.fparith import SLACK, TINY, U
 from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
 
 _STANDARD = ("", "ai.onnx")
+MAX_INPUTS = 10_000_000  # input values of a model
+MAX_SQUARE = 16_384  # element-wise ops become diagonal n x n layers (2 GiB at this size)
 _FLOAT_INPUTS = ("FLOAT", "DOUBLE", "FLOAT16", "BFLOAT16")
 _EPSILON = float(np.float32(1e-5))  # ONNX attributes are float32: these are their defaults
 _LEAK = float(np.float32(0.01))
@@ -41,6 +43,7 @@ def load_onnx(path) -> Network:
     consts = _initializers(path, graph)
     x, shape = _the_input(path, graph, consts)
     chain = _Chain(path, x.name, shape, _opset(path, model), model.functions)
+    _single_assignment(path, graph)
     for node in graph.node:
         chain.step(node, consts)
     out = graph.output[0].name
@@ -49,7 +52,8 @@ def load_onnx(path) -> Network:
         raise ModelError(f"{path}: the graph output {out!r} {why}")
     layers = chain.layers
     if not layers or not isinstance(layers[0], Dense):
-        layers.insert(0, Dense(np.eye(chain.size0), np.zeros(chain.size0)))
+        layers.insert(0, Dense(np.eye(_square(path, chain.size0, "the identity before the first activation")),
+                               np.zeros(chain.size0)))
     try:
         layers = simplify(layers)
     except ModelError as e:
@@ -136,11 +140,37 @@ def _the_input(path, graph, consts):
             name = f" ({proto.dim_param!r})" if proto.dim_param else ""
             raise ModelError(f"{where}: dimension {i}{name} is unknown; nnverify needs the input shape, "
                              "with every dimension fixed but the first (batch) one")
+    if math.prod(dims) > MAX_INPUTS:
+        raise ModelError(f"{where} has {math.prod(dims)} values; nnverify verifies at most {MAX_INPUTS} inputs")
     return x, dims
+
+
+def _single_assignment(path, graph):
+    """ONNX graphs assign each name once (onnxruntime refuses ``Relu(y) -> y``): so must ours."""
+    seen = {i.name for i in graph.input} | {t.name for t in graph.initializer}
+    for node in graph.node:
+        for name in node.output:
+            if name and name in seen:
+                raise ModelError(f"{path}: node {node.name or name!r} ({node.op_type}) assigns {name!r}, which "
+                                 "is already defined; an ONNX graph assigns each name once")
+            seen.add(name)
+
+
+def _square(where, n, what):
+    """``n``, when an ``n x n`` matrix for ``what`` fits MAX_SQUARE; else a ModelError."""
+    if n > MAX_SQUARE:
+        raise ModelError(f"{where}: {what} on {n} values would be a {n} x {n} matrix; at most {MAX_SQUARE} "
+                         "values are supported there")
+    return n
 
 
 class _Chain:
     """The running state of the loader: current tensor, its shape, the layers so far."""
+
+    def square(self, node, diag):
+        """``diag``, when a diagonal layer of its size fits (element-wise ops become n x n matrices)."""
+        _square(self.path, diag.size, f"node {node.name or node.output[0]!r} ({node.op_type})")
+        return diag
 
     def __init__(self, path, name, shape, opset, functions):
         self.path, self.cur, self.shape, self.opset = path, name, list(shape), opset
@@ -353,7 +383,7 @@ def _op_add_sub_mul(chain, node, pos, args, attrs):
     c = chain.broadcast(node, args[1 - pos])
     one = np.ones(chain.size)
     diag, bias = {"Add": (one, c), "Sub": (one, -c) if pos == 0 else (-one, c), "Mul": (c, 0 * one)}[node.op_type]
-    chain.add(node, Dense, np.diag(diag), bias)
+    chain.add(node, Dense, np.diag(chain.square(node, diag)), bias)
 
 
 def _op_div(chain, node, pos, args, attrs):
@@ -363,7 +393,7 @@ def _op_div(chain, node, pos, args, attrs):
     if np.any(c == 0):
         chain.fail(node, "division by zero")
     inv = 1.0 / c  # rounded: off by at most half an ulp of 1/c
-    chain.add(node, Dense, np.diag(inv), np.zeros(chain.size), np.abs(inv) * (U * SLACK) + TINY, None)
+    chain.add(node, Dense, np.diag(chain.square(node, inv)), np.zeros(chain.size), np.abs(inv) * (U * SLACK) + TINY, None)
 
 
 def _inference_only(chain, node, attrs):
@@ -420,7 +450,7 @@ def _op_batchnorm(chain, node, pos, args, attrs):
     if np.any(var + eps <= 0):  # the sign of the rounded sum is the exact one
         chain.fail(node, "variance + epsilon is not positive for every channel")
     s, t, e_s, e_t = (_per_channel(chain.shape, v) for v in _fold_batchnorm(scale, bias, mean, var, eps))
-    chain.add(node, Dense, np.diag(s), t, e_s, e_t)
+    chain.add(node, Dense, np.diag(chain.square(node, s)), t, e_s, e_t)
 
 
 def _op_dropout(chain, node, pos, args, attrs):

@@ -96,6 +96,18 @@ class Polytope:
         return cls(np.vstack([p.A for p in polys]), np.concatenate([p.b for p in polys]),
                    np.concatenate([p.strict for p in polys]))
 
+    def without_constants(self):
+        """The same set with its constant rows (``0 · y <= b``) decided: None when one fails (the set is
+        empty), else the polytope of the other rows."""
+        zero = ~np.any(self.A != 0, axis=1)
+        if not zero.any():
+            return self
+        holds = np.where(self.strict[zero], 0.0 < self.b[zero], 0.0 <= self.b[zero])
+        if not holds.all():
+            return None
+        keep = ~zero
+        return Polytope(self.A[keep], self.b[keep], self.strict[keep])
+
     def contains(self, y) -> np.ndarray:
         """For a batch ``y`` (n, m): True where every constraint holds (in float64: a candidate only)."""
         with np.errstate(over="ignore", invalid="ignore"):  # NaN compares False: not a violation
@@ -253,7 +265,8 @@ class Property:
 
     def __post_init__(self):
         domain = tuple(self.domain) if not isinstance(self.domain, Box) else (self.domain,)
-        unsafe = tuple(self.unsafe)
+        # constant rows (y_0 < y_0, 0 <= 1) are decided here, exactly: no bound could prove them
+        unsafe = tuple(q for q in (p.without_constants() for p in self.unsafe) if q is not None)
         if not domain:
             raise PropertyError(f"property {self.name!r} has no input box")
         if len({b.dim for b in domain}) != 1:

@@ -300,3 +300,18 @@ def test_quiet_complete_prints_nothing():
     r = subprocess.run(args, **kw)
     assert r.returncode == 0, r
     assert r.stdout == "" and r.stderr == "", (r.stdout, r.stderr)
+
+
+def test_an_output_may_not_be_an_input_or_the_other_output(tmp_path):
+    props = tmp_path / "p.vnnlib"
+    props.write_text(Path(VNN).read_text())
+    line = one_error_line(run("check", MODEL, props, "--json", props))
+    assert "it is an input of this run" in line and props.read_text() == Path(VNN).read_text()
+    line = one_error_line(run("check", MODEL, VNN, "--json", tmp_path / "o", "--vnncomp-result", tmp_path / "o"))
+    assert "also the path of --json" in line
+
+
+def test_map_over_a_fixed_input_is_refused(tmp_path):
+    line = one_error_line(run("map", ROOT / "examples/tiny/policy.onnx", ROOT / "examples/tiny/props.yaml",
+                              "--x", "0", "--y", "2", "-o", tmp_path / "m.png"))
+    assert "fixes input 2" in line

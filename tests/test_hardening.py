@@ -255,3 +255,17 @@ def test_affine_layers_whose_fusion_overflows_stay_apart():
     net = Network((Dense([[1e-200]], [0.0]), ReLU(), Dense([[1e200]], [0.0])))  # y = x
     r = nnverify.verify(net, Property.of("p", Box([0.5], [1.0]), Linear((1e200,), 0.0), 1), max_boxes=2000, jobs=1)
     assert r.status is Status.VERIFIED  # 1e200 y > 0, once the property is kept apart from the last layer
+
+
+def test_constant_unsafe_rows_are_decided_exactly():
+    """``y0 < y0`` is never true: a margin that is identically 0 can not be proved >= 0 by rounded
+    bounds, so such rows are decided when the property is built (the alternative is dropped)."""
+    from nnverify.spec import Polytope
+
+    net = Network([Dense([[1.0], [2.0]], [0.0, 0.0])])
+    empty = Polytope(np.zeros((1, 2)), [0.0], [True])  # 0 < 0
+    always = Polytope(np.array([[0.0, 0.0], [1.0, 0.0]]), [1.0, -5.0])  # 0 <= 1 and y0 <= -5
+    prop = Property("p", (Box([0.0], [1.0]),), (empty, always))
+    assert len(prop.unsafe) == 1 and prop.unsafe[0].A.shape == (1, 2)
+    assert nnverify.verify(net, prop, jobs=1).status is Status.VERIFIED
+    assert nnverify.verify(net, Property("q", (Box([0.0], [1.0]),), (empty,)), jobs=1).status is Status.VERIFIED

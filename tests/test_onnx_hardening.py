@@ -332,3 +332,17 @@ def test_torch_errors_name_the_module():
         load_model(bad)
     with pytest.raises(ModelError, match=r"'1' \(LeakyReLU\).*alpha"):
         load_model(nn.Sequential(nn.Linear(2, 2), nn.LeakyReLU(-0.1)))
+
+
+def test_a_name_assigned_twice_is_refused(tmp_path):
+    """onnxruntime refuses ``MatMul -> y`` then ``Relu(y) -> y`` (not single assignment); so do we."""
+    nodes = [helper.make_node("MatMul", ["x", "W"], ["y"]), helper.make_node("Relu", ["y"], ["y"])]
+    refused(write(tmp_path / "m.onnx", nodes, {"W": f32(np.eye(3))}), "assigns 'y'", "once")
+
+
+def test_sizes_that_cannot_be_held_are_refused(tmp_path):
+    refused(write(tmp_path / "big.onnx", [helper.make_node("Relu", ["x"], ["y"])], in_shape=(1, 10**12)),
+            "at most")
+    nodes = [helper.make_node("Add", ["x", "c"], ["y"])]
+    refused(write(tmp_path / "wide.onnx", nodes, {"c": f32(np.ones(20000))}, in_shape=(1, 20000)),
+            "20000 x 20000")
