@@ -40,18 +40,14 @@ class _Valid:
     def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
         with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
             out = self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
-        lo, hi = _unbounded(*out[:2])
+        lo, hi = valid(*out[:2])
         if not keep:
             return lo, hi
         info = dict(out[2])
-        info["pre"] = [_unbounded(a, b) for a, b in info["pre"]]
+        info["pre"] = [valid(a, b) for a, b in info["pre"]]
         if "coef" in info:
             info["coef"] = np.nan_to_num(info["coef"], nan=0.0, posinf=0.0, neginf=0.0)  # heuristics only
         return lo, hi, info
-
-
-def _unbounded(lo, hi):
-    return valid(lo, hi)
 
 
 METHODS = {

@@ -180,22 +180,23 @@ class _Search:
         self.attack_seconds = 0.0
         self.boxes = 0
         self.cex = None
-        self.exact_tries = 16  # candidates that floating point cannot confirm, decided exactly (nnverify.exact)
+        # points evaluated in exact rational arithmetic (nnverify.exact): where the network allows, and for
+        # every counterexample of a small one; up to 16 candidates that floating point cannot confirm
+        self.exact_ok = exact.supported(net.layers)
+        self.exact_small = exact.supported(net.layers, exact.CONFIRM_PARAMS)
+        self.exact_tries = 16
         self.start = time.perf_counter()
 
     # ---- points ----
-    def in_domain(self, x):
-        """Per row of ``x``: a finite point of one of the domain's boxes."""
-        ok = np.zeros(x.shape[0], dtype=bool)
-        for b in self.prop.domain:
-            ok |= np.all((x >= b.lower) & (x <= b.upper), axis=1)
-        return ok & np.all(np.isfinite(x), axis=1)
+    def violates_exactly(self, x) -> bool:
+        """The point ``x`` violates, in exact rational arithmetic (only where ``self.exact_ok``)."""
+        return exact.violates(self.prop.unsafe, exact.forward(self.net.layers, x))
 
     def confirm(self, x):
         """Keep the first point of ``x`` (n, d) that provably violates, as the counterexample."""
         if self.cex is not None or x.shape[0] == 0 or self.spec.trivial == "safe":
             return
-        x = x[self.in_domain(x)]
+        x = x[self.prop.in_domain(x)]
         y = forward(self.net, x)
         hit = np.flatnonzero(self.prop.violates(y) & np.all(np.isfinite(y), axis=1))
         if hit.size == 0:
@@ -206,14 +207,13 @@ class _Search:
         else:  # the float forward pass is not proof: a sound bound on the point box must agree,
             _, sure = self.spec.classify(*get_method("interval")(self.spec.layers, pts, pts))
             ok = np.flatnonzero(sure)
-            small = exact.supported(self.net.layers, exact.CONFIRM_PARAMS)
-            if ok.size and small:  # and, for a small network, the exact evaluation too
-                ok = ok[:1] if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, pts[ok[0]])) else ok[:0]
-            elif not ok.size and self.exact_tries > 0 and exact.supported(self.net.layers):
+            if ok.size and self.exact_small:  # and, for a small network, the exact evaluation too
+                ok = ok[:1] if self.violates_exactly(pts[ok[0]]) else ok[:0]
+            elif not ok.size and self.exact_tries > 0 and self.exact_ok:
                 # floating point cannot tell (a tie): decide a few candidates exactly
                 for k in range(min(pts.shape[0], 4)):
                     self.exact_tries -= 1
-                    if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, pts[k])):
+                    if self.violates_exactly(pts[k]):
                         ok = np.array([k])
                         break
         if ok.size:
@@ -383,7 +383,7 @@ class _Search:
             mid = midpoint(u_lo[rows, dims], u_hi[rows, dims])
             can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
             leaf = ~can
-            if leaf.any() and exact.supported(self.net.layers):  # a single point is decided exactly
+            if leaf.any() and self.exact_ok:  # a single point is decided exactly
                 point = leaf & np.all(u_lo == u_hi, axis=1)
                 if point.any():
                     self.decide_points(u_lo[point])
@@ -410,7 +410,7 @@ class _Search:
     def decide_points(self, x):
         """Boxes that are single points, decided in exact rational arithmetic (:mod:`nnverify.exact`)."""
         for k in range(x.shape[0]):
-            if exact.violates(self.prop.unsafe, exact.forward(self.net.layers, x[k])):
+            if self.violates_exactly(x[k]):
                 self.ledger.add_violated(x[k:k + 1], x[k:k + 1])
                 if self.cex is None:
                     self.cex = Counterexample(x[k].copy(), forward(self.net, x[k]))

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-import numpy as np
-
 from nnverify.network import Dense, LeakyReLU, ReLU
 
 MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (about 4 us per parameter and point)
@@ -33,13 +31,18 @@ def supported(layers, max_params: int = MAX_PARAMS) -> bool:
     return params <= max_params
 
 
+def affine(W, b, v) -> list:
+    """``W v + b`` exactly (a list of Fractions), for float ``W``, ``b`` and rational ``v``."""
+    return [sum((Fraction(float(w)) * a for w, a in zip(row, v) if w and a), Fraction(float(c)))
+            for row, c in zip(W, b)]
+
+
 def forward(layers, x) -> list:
     """The exact output (a list of Fractions) of ``layers`` at the point ``x``."""
     v = [Fraction(float(a)) for a in x]
     for layer in layers:
         if isinstance(layer, Dense):
-            v = [sum((Fraction(float(w)) * a for w, a in zip(row, v) if w and a), Fraction(float(b)))
-                 for row, b in zip(layer.W, layer.b)]
+            v = affine(layer.W, layer.b, v)
         elif isinstance(layer, ReLU):
             v = [a if a > 0 else Fraction(0) for a in v]
         else:
@@ -51,16 +54,7 @@ def forward(layers, x) -> list:
 def violates(polys, y) -> bool:
     """True when the exact output ``y`` lies in one of the unsafe polytopes (strict rows strictly)."""
     for p in polys:
-        ok = True
-        for row, b, strict in zip(p.A, p.b, p.strict):
-            value = sum((Fraction(float(a)) * v for a, v in zip(row, y) if a), Fraction(0)) - Fraction(float(b))
-            if not (value < 0 if strict else value <= 0):
-                ok = False
-                break
-        if ok:
+        margins = affine(p.A, -p.b, y)  # A y - b (negating a float is exact)
+        if all(m < 0 if strict else m <= 0 for m, strict in zip(margins, p.strict)):
             return True
     return False
-
-
-def finite(x) -> bool:
-    return bool(np.all(np.isfinite(np.asarray(x, dtype=np.float64))))

@@ -170,10 +170,7 @@ def check_invariants(result: Result, violated_boxes: int) -> None:
     cex = result.counterexample
     if (result.status is Status.VIOLATED) != (cex is not None):
         problems.append(f"status {result.status.value} with{'out' if cex is None else ''} a counterexample")
-    if cex is not None:
-        x = np.asarray(cex.input)
-        inside = any(np.all((b.lower <= x) & (x <= b.upper)) for b in result.property.domain)
-        if not (np.all(np.isfinite(x)) and inside):
-            problems.append(f"counterexample {x.tolist()} is not a finite point of the domain")
+    if cex is not None and not result.property.in_domain(cex.input)[0]:
+        problems.append(f"counterexample {np.asarray(cex.input).tolist()} is not a finite point of the domain")
     if problems:
         raise InvariantError(f"property {result.name!r}: " + "; ".join(problems) + " (a bug: please report)")

@@ -45,6 +45,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from nnverify import exact
 from nnverify.errors import OptionsError
 from nnverify.fparith import U, up
 from nnverify.network import Dense, ReLU
@@ -111,12 +112,8 @@ def _centred(lo, hi, extra):
 
 def _offsets(W, v_c, b, z_c, r):
     """``(W v_c + b - z_c) / r`` per row, the numerator exact (rationals), rounded once, then divided."""
-    vs = [Fraction(float(v)) for v in v_c]
-    out = np.empty(W.shape[0])
-    for j in range(W.shape[0]):
-        num = sum((Fraction(float(w)) * v for w, v in zip(W[j], vs) if w and v), Fraction(float(b[j])))
-        out[j] = float(num - Fraction(float(z_c[j])))
-    return out / r
+    values = exact.affine(W, b, [Fraction(float(v)) for v in v_c])
+    return np.array([float(v - Fraction(float(z))) for v, z in zip(values, z_c)]) / r
 
 
 class _Untrusted(Exception):

@@ -289,6 +289,14 @@ class Property:
     def n_outputs(self):
         return self.unsafe[0].A.shape[1] if self.unsafe else None
 
+    def in_domain(self, x) -> np.ndarray:
+        """For a batch of inputs (n, d): True where the input is a finite point of one of the boxes."""
+        x = np.atleast_2d(x)
+        ok = np.zeros(x.shape[0], dtype=bool)
+        for b in self.domain:
+            ok |= np.all((x >= b.lower) & (x <= b.upper), axis=1)
+        return ok & np.all(np.isfinite(x), axis=1)
+
     def violates(self, y) -> np.ndarray:
         """For a batch of outputs (n, m): True where the output lies in the unsafe set."""
         y = np.atleast_2d(y)
