@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import nnverify  # noqa: E402
-from nnverify.parallel import default_jobs  # noqa: E402
-from nnverify.vnnlib import read_vnnlib  # noqa: E402
+from nnverify.search.parallel import default_jobs  # noqa: E402
+from nnverify.spec.vnnlib import read_vnnlib  # noqa: E402
 
 DEFAULT_DIR = ROOT.parent / "shared" / "benchmarks" / "acasxu"
 

@@ -71,19 +71,31 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from mpmath.libmp import (  # noqa: E402
+    fone,
+    from_man_exp,
+    from_rational,
+    fzero,
+    mpf_add,
+    mpf_div,
+    mpf_exp,
+    mpf_neg,
+    mpf_shift,
+    mpf_sub,
+    round_ceiling,
+    round_floor,
+)
+
 import nnverify  # noqa: E402
 from nnverify.errors import NNVerifyError  # noqa: E402
-from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify  # noqa: E402
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify  # noqa: E402
 from nnverify.spec import All, Any, Argmax, Box, Greater, InRange, Linear, NotArgmax, Property  # noqa: E402
-
-from mpmath.libmp import (fone, from_man_exp, from_rational, fzero, mpf_add, mpf_div, mpf_exp,  # noqa: E402
-                          mpf_neg, mpf_shift, mpf_sub, round_ceiling, round_floor)
 
 _TWO = from_man_exp(1, 1)
 
@@ -876,7 +888,7 @@ class Case:
             self.add("refused", f"{what}: {type(e).__name__}: {str(e)[:200]}")
         except Timeout:
             raise
-        except Exception as e:  # noqa: BLE001 - anything else is a crash
+        except Exception as e:
             tb = traceback.extract_tb(e.__traceback__)
             where = next((f"{Path(f.filename).name}:{f.lineno}" for f in reversed(tb) if "nnverify" in f.filename),
                          f"{Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else "?")
@@ -914,14 +926,14 @@ def fmt(x):
 
 
 def judge_bounds(case, net, enet, lo, hi, label, points=None, methods=None):
-    """``nnverify.bounds`` of every method on the box [lo, hi] must contain the exact outputs of
+    """``nnverify.compute_bounds`` of every method on the box [lo, hi] must contain the exact outputs of
     sampled points, with zero tolerance."""
     rng = case.rng
     X = points if points is not None else corners_faces(rng, lo, hi, k_random=case.opts["pts"],
                                                         k_faces=case.opts["pts"])
     val = None
     for m in methods or _bounds_module().METHODS:
-        res = case.call(f"bounds[{m}] {label}", nnverify.bounds, net, lo, hi, method=m)
+        res = case.call(f"bounds[{m}] {label}", nnverify.compute_bounds, net, lo, hi, method=m)
         if res is None:
             continue
         blo, bhi = np.asarray(res[0], dtype=np.float64), np.asarray(res[1], dtype=np.float64)
@@ -1291,7 +1303,7 @@ def _insert_affine_runs(rng, specs, regime):
         if s[0] != "dense" or rng.random() < 0.3:
             out.append(s)
             continue
-        W, b = s[1], s[2]
+        W = s[1]
         m, k = W.shape
         run = int(rng.integers(2, 5))
         sizes = [k] + [int(rng.integers(1, 9)) for _ in range(run - 1)] + [m]
@@ -2226,7 +2238,7 @@ def case_onnx(case):
     if sess is not None:
         try:
             sess.run(None, {"x": np.zeros(in_shape, dtype=dt)})
-        except Exception as e:  # noqa: BLE001 - the generator made an invalid graph: not a loader case
+        except Exception as e:
             case.add("skipped", f"invalid graph (onnxruntime rejects it): {str(e)[:100]}")
             return
     try:
@@ -2243,7 +2255,7 @@ def case_onnx(case):
     except NNVerifyError as e:
         case.add("refused", f"load_model: {type(e).__name__}: {str(e)[:200]}")
         return
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         case.add("crash", f"load_model: {type(e).__name__}: {str(e)[:200]}")
         return
     d = int(np.prod(in_shape))
@@ -2268,7 +2280,7 @@ def case_onnx(case):
             if sess is None:
                 raise RuntimeError("no session")
             y_ort = sess.run(None, {"x": x.astype(dt).reshape(in_shape)})[0].astype(np.float64).reshape(-1)
-        except Exception as e:  # noqa: BLE001 - judge by the exact semantics alone
+        except Exception as e:
             if sess is not None:
                 case.add("skipped", f"onnxruntime failed: {str(e)[:100]}")
             y_ort = np.array([ff((a + b) / 2) for a, b in zip(exact.lo.reshape(-1), exact.hi.reshape(-1))])
@@ -2301,7 +2313,7 @@ def case_onnx(case):
                                 f"onnxruntime {y_ort[j]!r} ops={desc}")
             return
         for m in ("interval", "linear", "crown"):
-            res = case.call(f"bounds[{m}] point", nnverify.bounds, net, x, x, method=m)
+            res = case.call(f"bounds[{m}] point", nnverify.compute_bounds, net, x, x, method=m)
             if res is None:
                 continue
             blo, bhi = np.asarray(res[0]).reshape(-1), np.asarray(res[1]).reshape(-1)
@@ -2386,7 +2398,7 @@ def run_case(cid, opts):
     except Timeout:
         case.add("crash", f"hang: the case ran past {opts['case_seconds']} s (last verify took "
                           f"{case.info.get('verify_s', '?')} s)")
-    except Exception as e:  # noqa: BLE001 - the harness's own failure
+    except Exception as e:
         case.add("harness", f"{type(e).__name__}: {e} | {traceback.format_exc()[-700:]}")
     finally:
         if use_alarm:
@@ -2402,7 +2414,7 @@ def _worker_init():
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
 
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 import nnverify  # noqa: E402
 from nnverify.bounds import METHODS  # noqa: E402
-from nnverify.network import Dense, Network, ReLU  # noqa: E402
+from nnverify.model.network import Dense, Network, ReLU  # noqa: E402
 
 ACAS = ROOT.parent / "shared" / "benchmarks" / "acasxu" / "onnx" / "ACASXU_run2a_1_1_batch_2000.onnx"
 
@@ -73,7 +73,7 @@ def measure(name, net, batch, repeat, rng):
     r = rng.uniform(0, 0.01, size=(batch, net.n_inputs))
     lo, hi = c - r, c + r
     for method in sorted(METHODS):
-        t = best_time(lambda m=method: nnverify.bounds(net, lo, hi, method=m), repeat)
+        t = best_time(lambda m=method: nnverify.compute_bounds(net, lo, hi, method=m), repeat)
         bare = best_time(bare_products(net, batch, method, rng), repeat)
         rate, limit = batch / t, batch / bare
         print(f"{name:<14} {method:<9} {rate:>12,.0f} {limit:>12,.0f} {rate / limit:>7.2f} "

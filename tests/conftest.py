@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh
 
 DATA = Path(__file__).parent / "data"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"

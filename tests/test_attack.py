@@ -3,9 +3,9 @@
 import numpy as np
 
 from nnverify import Box, Property, verify
-from nnverify.attack import pgd
-from nnverify.engine import _Spec
-from nnverify.network import Dense, Network, ReLU
+from nnverify.model.network import Dense, Network, ReLU
+from nnverify.search.attack import pgd
+from nnverify.search.engine import _Spec
 from nnverify.spec import Greater
 
 
@@ -37,7 +37,7 @@ def test_verify_reports_the_corner_before_bisecting():
 
 
 def test_starts_are_the_centre_uniform_points_and_face_points():
-    from nnverify.attack import starts_in
+    from nnverify.search.attack import starts_in
 
     lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 4.0, 3.0])
     x = starts_in(lo, hi, 400, np.random.default_rng(0))

@@ -4,12 +4,13 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import exact_forward, random_box, random_net, uniform
-from nnverify import bounds
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nnverify import compute_bounds
 from nnverify.bounds import margin_layers
-from nnverify.network import Dense, Network, ReLU, compose
+from nnverify.model.network import Dense, Network, ReLU, compose
 
 METHODS = ["interval", "linear", "crown"]
 
@@ -20,14 +21,14 @@ def tiny():
 
 
 def test_interval_hand_computed():
-    lo, hi = bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="interval")
+    lo, hi = compute_bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="interval")
     # h0 = x0 + x1 in [0, 2], h1 = x0 - x1 in [-1, 1] -> relu [0, 1]; y = h0 - h1 in [-1, 2]
     assert lo[0] == pytest.approx(-1.0, abs=1e-12) and hi[0] == pytest.approx(2.0, abs=1e-12)
     assert lo[0] <= -1.0 and hi[0] >= 2.0
 
 
 def test_linear_hand_computed_is_tighter():
-    lo, hi = bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="linear")
+    lo, hi = compute_bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="linear")
     # true range: y = 2 min(x0, x1) + ... ; y(0,0) = 0, y(1,1) = 2, y(1,0) = 0, y(0,1) = 1: range [0, 2]
     assert lo[0] <= 0.0 and hi[0] >= 2.0
     assert lo[0] > -1.0 + 1e-6  # strictly better than the interval's -1
@@ -38,8 +39,8 @@ def test_crown_hand_computed_is_exact_here():
     # stable (exact), h1 in [-1, 1] has the upper line (h1 + 1) / 2 and the lower line 0 or h1; for the
     # lower bound of y the negative coefficient of relu(h1) takes the upper line:
     # y >= x0 + x1 - (x0 - x1 + 1) / 2 = x0 / 2 + 3 x1 / 2 - 1/2 >= -1/2.
-    lo, hi = bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="crown")
-    llo, lhi = bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="linear")
+    lo, hi = compute_bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="crown")
+    llo, lhi = compute_bounds(tiny(), np.array([0.0, 0.0]), np.array([1.0, 1.0]), method="linear")
     assert lo[0] <= 0.0 and hi[0] >= 2.0
     assert lo[0] == pytest.approx(max(-0.5, llo[0]), abs=1e-9)
     assert hi[0] <= lhi[0] and hi[0] == pytest.approx(2.0, abs=1e-9)
@@ -51,8 +52,8 @@ def test_crown_is_tighter_than_linear_on_deeper_nets():
     for _ in range(10):
         net = random_net(rng, [4, 20, 20, 20, 3])
         c = rng.normal(size=(50, 4))
-        lo_l, hi_l = bounds(net, c - 0.2, c + 0.2, method="linear")
-        lo_c, hi_c = bounds(net, c - 0.2, c + 0.2, method="crown")
+        lo_l, hi_l = compute_bounds(net, c - 0.2, c + 0.2, method="linear")
+        lo_c, hi_c = compute_bounds(net, c - 0.2, c + 0.2, method="crown")
         assert np.all(lo_c >= lo_l - 1e-9) and np.all(hi_c <= hi_l + 1e-9)
         wins += np.mean((hi_c - lo_c) < 0.99 * (hi_l - lo_l))
     assert wins / 10 > 0.5  # most output bounds are strictly tighter
@@ -61,12 +62,12 @@ def test_crown_is_tighter_than_linear_on_deeper_nets():
 def test_tanh_and_sigmoid_get_linear_bounds_with_crown():
     # y = f(x) - f(x) = 0: the interval image of f cannot see the cancellation, two parallel lines of
     # slope min f' nearly can: width ~ 2 a^3 against 2 tanh(a) for x in [-a, a]
-    from nnverify.network import Sigmoid, Tanh
+    from nnverify.model.network import Sigmoid, Tanh
 
     for layer in (Tanh(), Sigmoid()):
         net = Network((Dense([[1.0], [1.0]], [0.0, 0.0]), layer, Dense([[1.0, -1.0]], [0.0])))
-        lo_i, hi_i = bounds(net, np.array([-0.1]), np.array([0.1]), method="interval")
-        lo_c, hi_c = bounds(net, np.array([-0.1]), np.array([0.1]), method="crown")
+        lo_i, hi_i = compute_bounds(net, np.array([-0.1]), np.array([0.1]), method="interval")
+        lo_c, hi_c = compute_bounds(net, np.array([-0.1]), np.array([0.1]), method="crown")
         assert lo_c[0] <= 0.0 <= hi_c[0]
         assert hi_c[0] - lo_c[0] < 0.05 * (hi_i[0] - lo_i[0]), type(layer).__name__
 
@@ -74,7 +75,7 @@ def test_tanh_and_sigmoid_get_linear_bounds_with_crown():
 def test_single_affine_layer_is_exact_range():
     net = Network((Dense([[2.0, -3.0]], [1.0]),))
     for method in METHODS:
-        lo, hi = bounds(net, np.array([-1.0, 0.0]), np.array([1.0, 2.0]), method=method)
+        lo, hi = compute_bounds(net, np.array([-1.0, 0.0]), np.array([1.0, 2.0]), method=method)
         assert lo[0] <= -7.0 and hi[0] >= 3.0
         assert lo[0] == pytest.approx(-7.0) and hi[0] == pytest.approx(3.0)
 
@@ -84,9 +85,9 @@ def test_batch_shapes():
     net = random_net(rng, [3, 5, 2])
     lo = rng.normal(size=(7, 3))
     for method in METHODS:
-        out_lo, out_hi = bounds(net, lo, lo + 0.1, method=method)
+        out_lo, out_hi = compute_bounds(net, lo, lo + 0.1, method=method)
         assert out_lo.shape == (7, 2) and out_hi.shape == (7, 2)
-        one_lo, one_hi = bounds(net, lo[3], lo[3] + 0.1, method=method)
+        one_lo, one_hi = compute_bounds(net, lo[3], lo[3] + 0.1, method=method)
         assert one_lo.shape == (2,)
         assert np.allclose(one_lo, out_lo[3]) and np.allclose(one_hi, out_hi[3])
 
@@ -105,7 +106,7 @@ def test_sampled_points_inside_bounds(seed, depth, width, act, box_width):
     y = net(x)
     results = {}
     for method in METHODS:
-        out_lo, out_hi = bounds(net, lo, hi, method=method)
+        out_lo, out_hi = compute_bounds(net, lo, hi, method=method)
         assert np.all(y >= out_lo) and np.all(y <= out_hi), method
         results[method] = (out_lo, out_hi)
     # each method is never looser than the one before it (up to the rounding slack)
@@ -120,7 +121,7 @@ def test_many_boxes_at_once_contain_samples(rng):
     c = rng.normal(size=(200, 4))
     r = rng.random((200, 4)) * 0.3
     for method in METHODS:
-        lo, hi = bounds(net, c - r, c + r, method=method)
+        lo, hi = compute_bounds(net, c - r, c + r, method=method)
         for i in range(0, 200, 20):
             y = net(uniform(rng, c[i] - r[i], c[i] + r[i], 2000))
             assert np.all(y >= lo[i]) and np.all(y <= hi[i])
@@ -135,7 +136,7 @@ def test_rounding_cancellation_is_covered():
     true = exact_forward(net.layers, x)[0]
     assert true == 1
     for method in METHODS:
-        lo, hi = bounds(net, x, x, method=method)
+        lo, hi = compute_bounds(net, x, x, method=method)
         assert lo[0] <= 1.0 <= hi[0]
 
 
@@ -147,7 +148,7 @@ def test_rounding_of_deep_point_box_contains_exact_value(rng):
         x = r.normal(size=3) * 1e3
         exact = exact_forward(net.layers, x)
         for method in METHODS:
-            lo, hi = bounds(net, x, x, method=method)
+            lo, hi = compute_bounds(net, x, x, method=method)
             for j, v in enumerate(exact):
                 assert Fraction(float(lo[j])) <= v <= Fraction(float(hi[j]))
 
@@ -163,7 +164,7 @@ def test_fused_layers_keep_exact_semantics():
     assert exact != Fraction(2**60)
     net = Network((fused,))
     for method in METHODS:
-        lo, hi = bounds(net, x, x, method=method)
+        lo, hi = compute_bounds(net, x, x, method=method)
         assert Fraction(float(lo[0])) <= exact <= Fraction(float(hi[0]))
 
 
@@ -171,11 +172,11 @@ def test_margin_is_folded_into_the_last_layer():
     """Bounding y0 - y1 directly is tighter than subtracting the two intervals."""
     net = Network((Dense([[1.0], [1.0]], [0.0, 0.0]),))  # y0 = y1 = x
     layers = margin_layers(net, np.array([[1.0, -1.0]]), np.array([0.0]))
-    from nnverify.interval import interval_bounds
+    from nnverify.bounds.interval import interval_bounds
 
     lo, hi = interval_bounds(layers, np.array([[0.0]]), np.array([[1.0]]))
     assert abs(lo[0, 0]) < 1e-12 and abs(hi[0, 0]) < 1e-12  # y0 - y1 == 0 exactly
-    ylo, yhi = bounds(net, np.array([0.0]), np.array([1.0]), method="interval")
+    ylo, yhi = compute_bounds(net, np.array([0.0]), np.array([1.0]), method="interval")
     assert (ylo[0] - yhi[1]) < -0.99  # the interval difference would say [-1, 1]
 
 
@@ -183,4 +184,4 @@ def test_unknown_method_is_an_error():
     from nnverify.errors import OptionsError
 
     with pytest.raises(OptionsError, match="unknown bound method"):
-        bounds(tiny(), np.zeros(2), np.ones(2), method="magic")
+        compute_bounds(tiny(), np.zeros(2), np.ones(2), method="magic")

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import DATA, onnx_model
 from onnx import helper
 
-from conftest import DATA, onnx_model
 from nnverify.cli.main import main
 
 PROPS = """

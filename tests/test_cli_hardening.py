@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import DATA, onnx_model
 from onnx import helper
 
-from conftest import DATA, onnx_model
 from nnverify.cli.main import main
 
 MODEL = str(DATA / "test_small.onnx")
@@ -65,7 +65,7 @@ def test_ctrl_c_while_loading_exits_130(monkeypatch):
 
 
 def test_ctrl_c_between_properties_keeps_the_results(monkeypatch, tmp_path):
-    check_module = sys.modules["nnverify.check"]
+    check_module = sys.modules["nnverify.report.run"]
     real, calls = check_module.verify, []
 
     def verify(*a, **k):
@@ -153,7 +153,7 @@ def test_output_paths_are_checked_before_the_run(tmp_path, monkeypatch):
     def never(*a, **k):
         raise AssertionError("the run started")
 
-    monkeypatch.setattr("nnverify.cli.main.run_check", never)
+    monkeypatch.setattr("nnverify.cli.main.check_file", never)
     for flag in ("--json", "--vnncomp-result"):
         line = one_error_line(run("check", MODEL, VNN, flag, tmp_path / "no" / "such" / "dir.json"))
         assert line.startswith(f"error: {flag} ") and "cannot write here (No such file or directory)" in line
@@ -170,7 +170,7 @@ def test_map_output_is_checked_before_the_map(tmp_path, monkeypatch):
     def never(*a, **k):
         raise AssertionError("the map was computed")
 
-    monkeypatch.setattr("nnverify.maps.violation_map", never)
+    monkeypatch.setattr("nnverify.report.maps.violation_map", never)
     props = DATA.parent.parent / "examples" / "tiny" / "props.yaml"
     model = props.parent / "policy.onnx"
     line = one_error_line(run("map", model, props, "--x", "0", "--y", "1", "-o", tmp_path / "a.xyz"))
@@ -182,13 +182,13 @@ def test_map_output_is_checked_before_the_map(tmp_path, monkeypatch):
 def test_jobs_above_the_core_count_are_capped_with_a_warning(monkeypatch):
     import nnverify.cli.main as cli_main
 
-    real, seen = cli_main.run_check, []
+    real, seen = cli_main.check_file, []
 
     def spy(net, props, opts, **kw):
         seen.append(opts.jobs)
         return real(net, props, opts, **kw)
 
-    monkeypatch.setattr(cli_main, "run_check", spy)
+    monkeypatch.setattr(cli_main, "check_file", spy)
     r = run("check", MODEL, VNN, "--jobs", "100000")
     assert r.exit_code == 0, r.output
     cores = len(os.sched_getaffinity(0))

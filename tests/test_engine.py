@@ -4,12 +4,12 @@ import csv
 
 import numpy as np
 import pytest
-
 from conftest import ACASXU, DATA, random_net, uniform
+
 from nnverify import Box, Property, Status, load_model, load_properties, verify
-from nnverify.network import Dense, Network
+from nnverify.model.network import Dense, Network
 from nnverify.spec import Greater, InRange, NotArgmax
-from nnverify.vnnlib import read_vnnlib
+from nnverify.spec.vnnlib import read_vnnlib
 
 METHODS = ["interval", "linear"]
 

@@ -12,7 +12,7 @@ import pytest
 
 import nnverify
 from nnverify import Box, Property, VerifyOptions
-from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, forward_layers
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, forward_layers
 
 GOLDEN = Path(__file__).parent / "data" / "golden.npz"
 ACTS = (ReLU, ReLU, LeakyReLU, Tanh, Sigmoid)
@@ -27,7 +27,7 @@ def _bounds_module():
 def _split_module():
     import importlib
 
-    return importlib.import_module("nnverify.split")
+    return importlib.import_module("nnverify.search.split")
 
 
 def _cases():
@@ -84,7 +84,7 @@ def _search():
     from nnverify.spec import Greater
 
     out = {}
-    for case, net, lo, hi, A, b in _cases():
+    for case, net, lo, hi, _A, _b in _cases():
         if case >= 10 or net.n_outputs < 2:
             continue
         box = Box(lo.min(axis=0) - 0.5, hi.max(axis=0) + 0.5)

@@ -11,21 +11,21 @@ import pytest
 from conftest import exact_forward
 
 import nnverify
-from nnverify import ledger as ledger_module
 from nnverify.bounds import METHODS
-from nnverify.engine import VerifyOptions
+from nnverify.bounds.relax import relu_slopes
 from nnverify.errors import OptionsError, PropertyError
-from nnverify.ledger import InvariantError, check_invariants
-from nnverify.network import Dense, Network, ReLU, simplify
-from nnverify.relax import relu_slopes
-from nnverify.result import Status
+from nnverify.model.network import Dense, Network, ReLU, simplify
+from nnverify.report.result import Status
+from nnverify.search import ledger as ledger_module
+from nnverify.search.engine import VerifyOptions
+from nnverify.search.ledger import InvariantError, check_invariants
 from nnverify.spec import Box, Greater, InRange, Linear, Property
-from nnverify.volume import Domain, ExactSum, disjoint, midpoint, uniform
+from nnverify.spec.volume import Domain, ExactSum, disjoint, midpoint, uniform
 
 
 def assert_contains(net, raw_layers, lower, upper, points):
     for method in METHODS:
-        lo, hi = nnverify.bounds(net, lower, upper, method=method)
+        lo, hi = nnverify.compute_bounds(net, lower, upper, method=method)
         assert not (np.isnan(lo).any() or np.isnan(hi).any()), method
         for x in points:
             for k, y in enumerate(exact_forward(raw_layers, x)):
@@ -87,7 +87,7 @@ def test_huge_boxes_give_no_nan_and_a_finite_counterexample(bound):
     pts = rng.uniform(-1, 1, (20000, 2)) * bound
     share = prop.violates(net(pts)).mean()
     for method in METHODS:
-        lo, hi = nnverify.bounds(net, np.full(2, -bound), np.full(2, bound), method=method)
+        lo, hi = nnverify.compute_bounds(net, np.full(2, -bound), np.full(2, bound), method=method)
         assert not (np.isnan(lo).any() or np.isnan(hi).any())
         r = nnverify.verify(net, prop, method=method, timeout=2, jobs=1)
         rate = r.violation_rate
@@ -186,7 +186,7 @@ def test_invariants_are_checked():
                                                  ("batch_size", 0, "batch_size"), ("samples", 1.5, "samples")])
 def test_options_name_the_field_at_fault(field, value, words):
     with pytest.raises(OptionsError, match=words) as e:
-        VerifyOptions(**{field: value}).check()
+        VerifyOptions(**{field: value}).validated()
     others = {"seed", "max_boxes", "batch_size", "samples"} - {field}
     assert not any(o in str(e.value) for o in others)
 
@@ -232,13 +232,13 @@ def test_an_overflowing_centre_is_no_bound():
                    [-4.8129513183257619e+206, 4.3805254651463178e+206],
                    [-3.3287922534838205e+206, 2.4975518876807134e+206]])
     b1 = np.array([-1.3254816289489051e+206, -2.1443534710580086e+206, 1.9408498029317922e+206])
-    from nnverify.network import LeakyReLU
+    from nnverify.model.network import LeakyReLU
     W2 = np.array([[-3.5013828901677039e+105, 2.1850635407683333e+105, 7.1667985175676315e+104]])
     layers = [Dense(W1, b1), LeakyReLU(0.1), Dense(W2, [-1.6201069036303088e+105])]
     net = Network(layers)
     lo, hi = np.array([0.8421820794662304, -0.3014330327931344]), np.array([0.8421820804662304, -0.3014330317931344])
     for method in METHODS:
-        m_lo, m_hi = nnverify.bounds(net, lo, hi, method=method)
+        m_lo, m_hi = nnverify.compute_bounds(net, lo, hi, method=method)
         assert m_lo[0] < np.inf and m_hi[0] > -np.inf, method
 
 

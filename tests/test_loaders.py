@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
+from conftest import DATA, onnx_model, reference_output
 from onnx import helper
 
-from conftest import DATA, onnx_model, reference_output
-from nnverify import bounds, load_model
+from nnverify import compute_bounds, load_model
 from nnverify.errors import ModelError
-from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, describe
+from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, describe
 
 N = helper.make_node
 
@@ -23,7 +23,7 @@ def check_against_reference(path, in_shape, d, rng, n=20):
         x = rng.normal(size=d).astype(np.float32).astype(np.float64)
         ref = reference_output(path, x, in_shape)
         assert np.allclose(net(x), ref, rtol=1e-4, atol=1e-4)
-        lo, hi = bounds(net, x - 1e-3, x + 1e-3)
+        lo, hi = compute_bounds(net, x - 1e-3, x + 1e-3)
         assert np.all(lo <= ref + 1e-4) and np.all(ref - 1e-4 <= hi)
     return net
 
@@ -113,9 +113,8 @@ def test_branching_graph_is_rejected(tmp_path):
 
 
 def test_non_constant_weight_is_rejected(tmp_path):
-    from onnx import TensorProto
-
     import onnx
+    from onnx import TensorProto
 
     graph = helper.make_graph(
         [N("MatMul", ["x", "w"], ["y"])], "g",
@@ -151,7 +150,7 @@ def test_torch_sequential_nested(rng):
     with torch.no_grad():
         ref = model(torch.tensor(x, dtype=torch.float32)).double().numpy()
     assert np.allclose(net(x), ref, atol=1e-5)
-    lo, hi = bounds(net, x.min(axis=0), x.max(axis=0))
+    lo, hi = compute_bounds(net, x.min(axis=0), x.max(axis=0))
     assert np.all(lo <= ref + 1e-5) and np.all(ref - 1e-5 <= hi)
 
 

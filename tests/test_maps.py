@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import DATA, onnx_model, random_net
 from onnx import helper
 
-from conftest import DATA, onnx_model, random_net
 from nnverify import Box, Property, violation_map
 from nnverify.cli.main import main
 from nnverify.errors import PropertyError
-from nnverify.network import Dense, Network
+from nnverify.model.network import Dense, Network
+from nnverify.report.maps import SAFE, UNKNOWN, VIOLATED
 from nnverify.spec import Greater, NotArgmax
-from nnverify.maps import SAFE, UNKNOWN, VIOLATED
 
 
 def _diagonal_net():

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-
 from conftest import DATA, random_net, uniform
+
 from nnverify import Box, Property, verify
 from nnverify.bounds import get_method
-from nnverify.engine import _Spec
 from nnverify.errors import OptionsError
-from nnverify.milp import decide_box
+from nnverify.search.engine import _Spec
+from nnverify.search.milp import decide_box
 from nnverify.spec import Greater, NotArgmax
 
 pytest.importorskip("cvxpy")
@@ -87,7 +87,7 @@ def test_milp_on_a_box_below_its_tolerances(offset, gain):
     """A depth-64 leaf: a box 4.7e-10 wide, narrower than HiGHS's 1e-9 tolerances, whose top tenth
     violates (the margin is -gain (x - t)). Unscaled, HiGHS called it safe; scaled to the unit box the
     program finds the violating top."""
-    from nnverify.network import Dense, Network, ReLU
+    from nnverify.model.network import Dense, Network, ReLU
 
     lo, hi = np.array([offset]), np.array([offset + 4.7e-10])
     t = offset + 4.6e-10

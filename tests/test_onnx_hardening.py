@@ -10,12 +10,12 @@ from decimal import Decimal, localcontext
 import numpy as np
 import onnx
 import pytest
+from conftest import reference_output
 from onnx import TensorProto, helper, numpy_helper
 
-from conftest import reference_output
-from nnverify import bounds, load_model
+from nnverify import compute_bounds, load_model
 from nnverify.errors import ModelError
-from nnverify.network import LeakyReLU
+from nnverify.model.network import LeakyReLU
 
 N = helper.make_node
 FLOAT = TensorProto.FLOAT
@@ -47,14 +47,14 @@ def agrees_with_onnxruntime(path, in_shape, rng, n=10):
         x = rng.normal(size=int(np.prod(in_shape))).astype(np.float32).astype(np.float64)
         ref = reference_output(path, x, in_shape)
         assert np.allclose(net(x), ref, rtol=1e-5, atol=1e-5)
-        lo, hi = bounds(net, x, x)
+        lo, hi = compute_bounds(net, x, x)
         assert np.all(lo <= ref + 1e-5) and np.all(ref - 1e-5 <= hi)
     return net
 
 
 def contains_exact(net, x, exact):
-    """``bounds(net, x, x)`` contains the real outputs ``exact(x)`` (Decimals, computed at 100 digits)."""
-    lo, hi = bounds(net, x, x)
+    """``compute_bounds(net, x, x)`` contains the real outputs ``exact(x)`` (Decimals, computed at 100 digits)."""
+    lo, hi = compute_bounds(net, x, x)
     with localcontext() as ctx:
         ctx.prec = 100
         values = exact(x)

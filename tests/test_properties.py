@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-
 from conftest import ACASXU, DATA
+
 from nnverify.errors import PropertyError
 from nnverify.spec import All, Any, Argmax, Box, Greater, InRange, Linear, NotArgmax, Property
-from nnverify.vnnlib import read_vnnlib
-from nnverify.yaml_spec import read_yaml
+from nnverify.spec.vnnlib import read_vnnlib
+from nnverify.spec.yaml_file import read_yaml
 
 
 def holds(cond, y):

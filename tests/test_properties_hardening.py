@@ -7,8 +7,8 @@ import pytest
 
 from nnverify.errors import PropertyError
 from nnverify.spec import All, Any, Argmax
-from nnverify.vnnlib import read_vnnlib
-from nnverify.yaml_spec import input_names, read_yaml
+from nnverify.spec.vnnlib import read_vnnlib
+from nnverify.spec.yaml_file import input_names, read_yaml
 
 ONE = "inputs: [[0, 1]], output: {range: {output: 0, max: 1}}"
 
@@ -74,8 +74,8 @@ for _ in range(200):
     ("", "the file is empty"),
     ("just a string", "expected a mapping with 'properties' or a list of properties, got 'just a string'"),
     ("properties: 5", "'properties' must be a non-empty list"),
-    (f"[{{name: a, inputs: [[0, 1]], output: {{argmax: {{output: 0, among: 5}}}}}}]", "'among' must be a list"),
-    (f"[{{name: a, inputs: [[0, 1]], output: {{argmax: {{output: 0, among: [0, 1, 0]}}}}}}]",
+    ("[{name: a, inputs: [[0, 1]], output: {argmax: {output: 0, among: 5}}}]", "'among' must be a list"),
+    ("[{name: a, inputs: [[0, 1]], output: {argmax: {output: 0, among: [0, 1, 0]}}}]",
      "output 0 is given twice"),
     ("[{name: a, inputs: [[0, 1]], output: {[1, 2]: 3}}]", "p.yaml:1: a mapping key must be a name or a number"),
     (f"[{{name: a, inputs: [[0, 1]], output: {DEEP_ALL}}}]", "nested more than"),
@@ -118,7 +118,7 @@ def test_yaml_not_utf8_or_unreadable(tmp_path):
 
 
 def test_yaml_file_size_is_capped(tmp_path, monkeypatch):
-    import nnverify.yaml_reader as reader
+    import nnverify.spec.yaml_reader as reader
 
     monkeypatch.setattr(reader, "MAX_FILE_BYTES", 1000)
     fails(write(tmp_path, "#" * 1001), "larger than 1000 bytes")
@@ -176,7 +176,7 @@ def test_yaml_alias_bomb_in_description_is_refused_fast(tmp_path):
 
 
 def test_duplicate_names_are_found_in_linear_time():
-    from nnverify.yaml_spec import _first_duplicate
+    from nnverify.spec.yaml_file import _first_duplicate
 
     names = [f"p{k}" for k in range(300_000)]
     t0 = time.perf_counter()
@@ -244,7 +244,7 @@ def test_vnnlib_strict_atoms_give_strict_rows(tmp_path):
 
 
 def test_vnnlib_normal_form_is_capped_in_atoms(tmp_path, monkeypatch):
-    import nnverify.vnnlib as vnnlib
+    import nnverify.spec.vnnlib as vnnlib
 
     monkeypatch.setattr(vnnlib, "MAX_ATOMS", 1000)  # 2 ** 10 alternatives of 12 atoms each
     fails(write(tmp_path, HEAD + "(assert (or (<= Y_0 1) (<= Y_0 2)))\n" * 10, "bad.vnnlib"),
@@ -260,7 +260,7 @@ def test_vnnlib_normal_form_is_capped_in_atoms(tmp_path, monkeypatch):
 def test_yaml_documents_read_as_pyyaml_reads_them(tmp_path, text):
     import yaml
 
-    from nnverify.yaml_reader import load_yaml
+    from nnverify.spec.yaml_reader import load_yaml
 
     assert load_yaml(write(tmp_path, text)) == yaml.safe_load(text)
 
@@ -281,7 +281,7 @@ def test_yaml_documents_refused(tmp_path, text, message):
 def test_yaml_without_libyaml(tmp_path, monkeypatch):
     import yaml
 
-    import nnverify.yaml_reader as reader
+    import nnverify.spec.yaml_reader as reader
 
     monkeypatch.setattr(reader, "_Parser", yaml.BaseLoader)  # PyYAML's pure-Python parser
     (p,) = read_yaml(write(tmp_path, "[{name: a, inputs: [[.5, 1e3]], output: {argmax: 0}}]"), 1, 2)

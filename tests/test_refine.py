@@ -3,16 +3,17 @@ batch over several processes."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import random_box, random_net, uniform
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from nnverify import verify
-from nnverify.crown import crown_bounds
-from nnverify.frontier import Frontier
-from nnverify.linear import linear_bounds
-from nnverify.network import Dense, Network, ReLU, forward_layers
-from nnverify.parallel import ParallelBound
-from nnverify.prior import Prior
+from nnverify.bounds.crown import crown_bounds
+from nnverify.bounds.linear import linear_bounds
+from nnverify.bounds.prior import Prior
+from nnverify.model.network import Dense, Network, ReLU, forward_layers
+from nnverify.search.frontier import Frontier
+from nnverify.search.parallel import ParallelBound
 from nnverify.spec import Box, Greater, Property
 
 

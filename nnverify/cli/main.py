@@ -32,12 +32,12 @@ import click
 
 import nnverify
 from nnverify.bounds import METHODS
-from nnverify.check import check as run_check
-from nnverify.engine import VerifyOptions
 from nnverify.errors import NNVerifyError, OptionsError, PropertyError
-from nnverify.network import describe
-from nnverify.split import SPLITS
-from nnverify.vnncomp import result_text
+from nnverify.model.network import describe
+from nnverify.report.run import check_file
+from nnverify.report.vnncomp import result_text
+from nnverify.search.engine import VerifyOptions
+from nnverify.search.split import SPLITS
 
 COLUMNS = ("property", "status", "violation rate [lower, upper]", "estimate", "boxes", "seconds")
 BAD_INPUT, INTERNAL, INTERRUPTED, BROKEN_PIPE = 2, 4, 130, 141
@@ -157,7 +157,7 @@ class _Group(click.Group):
             except (OSError, ValueError, AttributeError):  # pragma: no cover - stdout without a descriptor
                 pass
             return BROKEN_PIPE
-        except Exception as e:  # noqa: BLE001 - the one place a bug becomes exit code 4 instead of a traceback
+        except Exception as e:
             debug = bool(ctx.params.get("debug")) if ctx is not None else "--debug" in args
             if debug:
                 traceback.print_exc()
@@ -271,7 +271,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     _writable(vnncomp_path, "--vnncomp-result")
     opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
                          max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
-                         complete=complete, seed=seed, jobs=_jobs(jobs, quiet)).check()
+                         complete=complete, seed=seed, jobs=_jobs(jobs, quiet)).validated()
     net = nnverify.load_model(model)
     properties = nnverify.load_properties(props, net)
     progress = _Progress(not quiet)
@@ -285,7 +285,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
             click.echo(table.line(_row(result)))
 
     try:
-        report = run_check(net, properties, opts, on_result=on_result, progress=progress.for_property)
+        report = check_file(net, properties, opts, on_result=on_result, progress=progress.for_property)
     except PropertyError as e:  # found by the search (boxes that fix different inputs ...): name the file
         raise PropertyError(f"{props}: {e}") from None
     finally:
@@ -373,8 +373,8 @@ def _image_output(output) -> None:
 def map_command(model, props, name, x, y, fix, method, timeout, precision, output):
     """Draw where PROPS' property is proved safe, proved violated or unknown over two inputs of MODEL,
     the other inputs fixed."""
-    from nnverify.maps import UNKNOWN, VIOLATED, plot_map, violation_map
-    from nnverify.yaml_spec import input_names
+    from nnverify.report.maps import UNKNOWN, VIOLATED, plot_map, violation_map
+    from nnverify.spec.yaml_file import input_names
 
     _image_output(output)
     net = nnverify.load_model(model)

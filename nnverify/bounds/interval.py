@@ -20,7 +20,7 @@ All functions take and return batches: ``lower`` and ``upper`` of shape (n, size
 import numpy as np
 
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up, valid, widen
-from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
+from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
 
 
 def dense_slack(layer: Dense):
@@ -91,7 +91,7 @@ def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool
 
     Returns ``(lower, upper)`` of the output, or with ``keep=True`` also a dict whose ``pre`` lists
     the bounds entering each layer (the pre-activation bounds the split heuristics look at).
-    ``prior`` (one entry per layer, None or known bounds entering it, see :mod:`nnverify.prior`) is
+    ``prior`` (one entry per layer, None or known bounds entering it, see :mod:`nnverify.bounds.prior`) is
     intersected with the bounds entering each layer.
     """
     pre = []

@@ -45,10 +45,10 @@ from fractions import Fraction
 
 import numpy as np
 
-from nnverify import exact
 from nnverify.errors import OptionsError
 from nnverify.fparith import U, up
-from nnverify.network import Dense, ReLU
+from nnverify.model import exact
+from nnverify.model.network import Dense, ReLU
 
 SUPPORTED = (Dense, ReLU)
 TOL = 1e-9  # HiGHS's feasibility, integrality and dual tolerances
@@ -229,7 +229,7 @@ def decide_box(layers, lower, upper, pre, groups, margins, time_limit=None):
         try:
             with _quiet():  # an inaccurate solve is reported by its status, handled below
                 problem.solve(solver=cp.HIGHS, **options)
-        except Exception:  # noqa: BLE001 - cvxpy and HiGHS raise many kinds ("Cannot unpack invalid solution")
+        except Exception:
             return "unknown", None
         if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return "unknown", None

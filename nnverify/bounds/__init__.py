@@ -1,8 +1,8 @@
 """Bound methods chosen by name, and the property margin folded into the last layer.
 
-``bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
+``compute_bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
 ``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> (lower, upper[, info])`` on
-batches (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.prior`); :data:`METHODS`
+batches (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.bounds.prior`); :data:`METHODS`
 maps names to them, so adding a method means adding an entry here, not editing the layers. With
 ``upper_needed=False`` a method may return looser (still sound) upper bounds to save work.
 
@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.crown import crown_bounds
+from nnverify.bounds.crown import crown_bounds
+from nnverify.bounds.interval import interval_bounds
+from nnverify.bounds.linear import linear_bounds
 from nnverify.errors import OptionsError, PropertyError
 from nnverify.fparith import valid
-from nnverify.interval import interval_bounds
-from nnverify.linear import linear_bounds
-from nnverify.network import Dense, FusionOverflow, Network, compose
+from nnverify.model.network import Dense, FusionOverflow, Network, compose
 
 
 class _Valid:
@@ -64,7 +64,7 @@ def get_method(name: str):
         raise OptionsError(f"unknown bound method {name!r}; choose one of {', '.join(sorted(METHODS))}") from None
 
 
-def bounds(net: Network, lower, upper, method: str = "interval"):
+def compute_bounds(net: Network, lower, upper, method: str = "interval"):
     """Sound bounds on the outputs of ``net`` over the boxes ``[lower, upper]``.
 
     ``lower`` and ``upper`` have shape (n, n_inputs) for a batch of boxes, or (n_inputs,) for one; the

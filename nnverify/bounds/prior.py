@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.network import Dense
+from nnverify.model.network import Dense
 
 
 def _outward(x, direction):

@@ -13,7 +13,7 @@ import numpy as np
 
 class Frontier:
     """Boxes waiting to be bounded; each may carry a row of ``extra`` values (``extra`` columns; the
-    engine keeps there the bounds its parent box proved, see :mod:`nnverify.prior`)."""
+    engine keeps there the bounds its parent box proved, see :mod:`nnverify.bounds.prior`)."""
 
     def __init__(self, dim: int, cap: int, extra: int = 0):
         self.dim, self.cap, self.extra = dim, cap, extra

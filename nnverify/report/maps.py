@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nnverify.engine import VerifyOptions, verify
 from nnverify.errors import PropertyError
-from nnverify.result import Result
-from nnverify.spec import Box, Property
+from nnverify.report.result import Result
+from nnverify.search.engine import VerifyOptions, verify
+from nnverify.spec.property import Box, Property
 
 SAFE, VIOLATED, UNKNOWN = 0, 1, 2
 _KINDS = (("safe", SAFE), ("violated", VIOLATED), ("unknown", UNKNOWN))

@@ -34,7 +34,7 @@ def read_text(path) -> str:
         raise PropertyError(f"{path}: cannot read the file ({e.strerror or e})") from None
     if len(data) > MAX_FILE_BYTES:
         raise PropertyError(f"{path}: the file is larger than {MAX_FILE_BYTES} bytes, the most a property "
-                            "file may hold (nnverify.yaml_reader.MAX_FILE_BYTES)")
+                            "file may hold (nnverify.spec.yaml_reader.MAX_FILE_BYTES)")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from nnverify.errors import ModelError
-from nnverify.network import Network
+from nnverify.model.network import Network
 
 
 def load_model(model) -> Network:
@@ -17,12 +17,12 @@ def load_model(model) -> Network:
         path = Path(model)
         if path.suffix.lower() != ".onnx":
             raise ModelError(f"{path}: expected an .onnx file (export torch models with torch.onnx.export)")
-        from nnverify.onnx_loader import load_onnx
+        from nnverify.model.onnx_loader import load_onnx
 
         return load_onnx(path)
     torch = sys.modules.get("torch")
     if torch is not None and isinstance(model, torch.nn.Module):
-        from nnverify.torch_loader import load_torch
+        from nnverify.model.torch_loader import load_torch
 
         return load_torch(model)
     raise ModelError(f"cannot load a model from {type(model).__name__}: give an .onnx path or a torch module")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from nnverify.errors import ModelError
-from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
 
 
 def _where(name, module) -> str:

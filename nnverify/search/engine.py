@@ -12,10 +12,10 @@ them. A box is
   heuristic picks, unless it is at ``max_depth``.
 
 Batches are sized to about a second of work (up to ``batch_size``) and bounded on every core
-(:mod:`nnverify.parallel`); each child box carries the bounds its parent proved (:mod:`nnverify.prior`).
+(:mod:`nnverify.search.parallel`); each child box carries the bounds its parent proved (:mod:`nnverify.bounds.prior`).
 
-Volumes are shares of the domain (:mod:`nnverify.volume`: the union of the property's boxes, cut into
-disjoint pieces, over its non-degenerate inputs), kept by the :class:`~nnverify.ledger.Ledger`:
+Volumes are shares of the domain (:mod:`nnverify.spec.volume`: the union of the property's boxes, cut into
+disjoint pieces, over its non-degenerate inputs), kept by the :class:`~nnverify.search.ledger.Ledger`:
 ``lower`` is the share proved violated and ``upper`` one minus the share proved safe, both rounded
 outward. What is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe
 side of ``upper``, never as safe. Bounds that are not finite (huge boxes) prove nothing: such a box
@@ -29,21 +29,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from nnverify import exact
-from nnverify.attack import descend, pgd
 from nnverify.bounds import get_method, margin_layers
+from nnverify.bounds.prior import Prior
 from nnverify.errors import OptionsError, PropertyError
-from nnverify.frontier import Frontier
-from nnverify.ledger import Ledger
-from nnverify.load import load_model
-from nnverify.milp import decide_box, require_supported
-from nnverify.network import Dense, forward
-from nnverify.parallel import ParallelBound, default_jobs
-from nnverify.prior import Prior
-from nnverify.result import Counterexample, Result
-from nnverify.spec import Property
-from nnverify.split import SPLITS, target_rows
-from nnverify.volume import Domain, disjoint, midpoint, sides, uniform
+from nnverify.model import exact
+from nnverify.model.load import load_model
+from nnverify.model.network import Dense, forward
+from nnverify.report.result import Counterexample, Result
+from nnverify.search.attack import descend, pgd
+from nnverify.search.frontier import Frontier
+from nnverify.search.ledger import Ledger
+from nnverify.search.milp import decide_box, require_supported
+from nnverify.search.parallel import ParallelBound, default_jobs
+from nnverify.search.split import SPLITS, target_rows
+from nnverify.spec.property import Property
+from nnverify.spec.volume import Domain, disjoint, midpoint, sides, uniform
 
 PRIOR_BYTES = 512 << 20  # memory for the bounds the waiting boxes carry; beyond it the search goes depth first
 BATCH_BYTES = 512 << 20  # about the most memory one batch's bounds may take
@@ -54,7 +54,7 @@ class VerifyOptions:
     """The long tail of options of :func:`verify`; every field has a working default."""
 
     method: str = "crown"  #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown)
-    split: str = "smear"  #: split heuristic, a key of nnverify.split.SPLITS (smear, coef, widest)
+    split: str = "smear"  #: split heuristic, a key of nnverify.search.split.SPLITS (smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown
     max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
@@ -65,10 +65,11 @@ class VerifyOptions:
     seed: int = 0  #: seed of the sampling
     max_frontier: int = 1 << 20  #: above this many waiting boxes (fewer if their bounds pass PRIOR_BYTES) the search goes depth first
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
-    complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.milp)
-    jobs: int | None = None  #: processes that bound each batch (nnverify.parallel); None: every core (Linux)
+    complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.search.milp)
+    jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
 
-    def check(self) -> VerifyOptions:
+    def validated(self) -> VerifyOptions:
+        """These options, once every field is checked (an OptionsError names the first bad one)."""
         get_method(self.method)
         if self.split not in SPLITS:
             raise OptionsError(f"unknown split heuristic {self.split!r}; choose one of {', '.join(sorted(SPLITS))}")
@@ -139,7 +140,7 @@ def verify(net, prop: Property, options: VerifyOptions | None = None, progress=N
     ``verify(net, prop, method="interval", timeout=10)`` works as a shorthand for options. ``progress``,
     if given, is called as ``progress(resolved_fraction, boxes, seconds)`` after every batch.
     """
-    opts = replace(options or VerifyOptions(), **overrides).check()
+    opts = replace(options or VerifyOptions(), **overrides).validated()
     net = load_model(net)
     prop.check_model(net)
     return _Search(net, prop, opts, progress).run()
@@ -170,7 +171,7 @@ class _Search:
         self.ledger = Ledger(volume, net.n_inputs, self.rng, opts.keep_boxes, opts.complete)
         if opts.complete and self.spec.layers is not None:
             require_supported(self.spec.layers)
-        # each waiting box carries the bounds its parent proved (nnverify.prior), within a memory budget
+        # each waiting box carries the bounds its parent proved (nnverify.bounds.prior), within a memory budget
         self.prior = Prior(self.spec.layers, net.n_inputs) if self.spec.layers is not None else None
         width = self.prior.width if self.prior is not None else 0
         cap = opts.max_frontier if width == 0 else min(opts.max_frontier, max(PRIOR_BYTES // (4 * width), 1024))
@@ -180,7 +181,7 @@ class _Search:
         self.attack_seconds = 0.0
         self.boxes = 0
         self.cex = None
-        # points evaluated in exact rational arithmetic (nnverify.exact): where the network allows, and for
+        # points evaluated in exact rational arithmetic (nnverify.model.exact): where the network allows, and for
         # every counterexample of a small one; up to 16 candidates that floating point cannot confirm
         self.exact_ok = exact.supported(net.layers)
         self.exact_small = exact.supported(net.layers, exact.CONFIRM_PARAMS)
@@ -408,7 +409,7 @@ class _Search:
         self.ledger.add_violated(lower[violated], upper[violated])
 
     def decide_points(self, x):
-        """Boxes that are single points, decided in exact rational arithmetic (:mod:`nnverify.exact`)."""
+        """Boxes that are single points, decided in exact rational arithmetic (:mod:`nnverify.model.exact`)."""
         for k in range(x.shape[0]):
             if self.violates_exactly(x[k]):
                 self.ledger.add_violated(x[k:k + 1], x[k:k + 1])
@@ -418,7 +419,7 @@ class _Search:
                 self.ledger.add_safe(x[k:k + 1], x[k:k + 1])
 
     def exact(self, lower, upper, info, m_lo, m_hi):
-        """Decide boxes that cannot be split any further with the MILP of :mod:`nnverify.milp`: a safe box
+        """Decide boxes that cannot be split any further with the MILP of :mod:`nnverify.search.milp`: a safe box
         counts as safe, a box with a confirmed counterexample stays unknown in volume (it contains a
         violation, not only violations), anything else stays unknown."""
         left = []

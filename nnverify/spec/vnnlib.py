@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from nnverify.errors import PropertyError
-from nnverify.spec import MAX_ALTERNATIVES, Box, Polytope, Property
-from nnverify.yaml_reader import read_text
+from nnverify.spec.property import MAX_ALTERNATIVES, Box, Polytope, Property
+from nnverify.spec.yaml_reader import read_text
 
 _TOKEN = re.compile(r"\(|\)|[^\s()]+")
 _VAR = re.compile(r"^([XY])_(\d+)$")

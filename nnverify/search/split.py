@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.interval import interval_bounds
-from nnverify.network import Dense, LeakyReLU, ReLU
-from nnverify.relax import SMOOTH
+from nnverify.bounds.interval import interval_bounds
+from nnverify.bounds.relax import SMOOTH
+from nnverify.model.network import Dense, LeakyReLU, ReLU
 
 
 def split_widest(layers, lower, upper, scale, rows, info):

@@ -18,7 +18,7 @@ import numpy as np
 
 from nnverify.errors import ModelError
 from nnverify.fparith import SLACK, TINY, U
-from nnverify.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh, simplify
 
 _STANDARD = ("", "ai.onnx")
 MAX_INPUTS = 10_000_000  # input values of a model
@@ -72,7 +72,7 @@ def _read(path):
         raise ModelError(f"{path}: the file is empty (0 bytes)")
     try:
         model = onnx.load(str(path))
-    except Exception as e:  # noqa: BLE001 - protobuf raises several kinds of errors on a file that is not ONNX
+    except Exception as e:
         raise ModelError(f"{path}: not a readable ONNX model ({type(e).__name__}: {str(e)[:120]})") from None
     graph = model.graph
     if not graph.node:
@@ -106,7 +106,7 @@ def _initializers(path, graph) -> dict:
     for t in graph.initializer:
         try:
             consts[t.name] = numpy_helper.to_array(t)
-        except Exception as e:  # noqa: BLE001 - a malformed tensor (data missing or of the wrong size) fails in several ways
+        except Exception as e:
             raise ModelError(f"{path}: initializer {t.name!r} cannot be read "
                              f"({type(e).__name__}: {str(e)[:120]})") from None
     return consts
@@ -274,7 +274,7 @@ class _Chain:
         feeds = {i: consts[i] for i in node.input if i}
         try:
             outs = _evaluate(node, feeds, self.opset)
-        except Exception as e:  # noqa: BLE001 - the reference runtime raises whatever numpy raises
+        except Exception as e:
             self.fail(node, f"could not evaluate this constant expression ({type(e).__name__}: {str(e)[:120]})")
         integer = all(np.asarray(v).dtype.kind in "iub" for v in [*feeds.values(), *outs])
         if node.op_type not in _EXACT_FOLDS and not integer:

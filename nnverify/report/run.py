@@ -1,13 +1,13 @@
-"""``check``: a model file and a property file in, a report out (the one call behind the CLI)."""
+"""``check_file``: a model file and a property file in, a report out (the one call behind the CLI)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from nnverify.engine import VerifyOptions, verify
-from nnverify.load import load_model
-from nnverify.yaml_spec import load_properties
+from nnverify.model.load import load_model
+from nnverify.search.engine import VerifyOptions, verify
+from nnverify.spec.yaml_file import load_properties
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,7 +42,7 @@ class Report:
         }
 
 
-def check(model, properties, options: VerifyOptions | None = None, on_result=None, progress=None) -> Report:
+def check_file(model, properties, options: VerifyOptions | None = None, on_result=None, progress=None) -> Report:
     """Verify every property of a ``.yaml``/``.vnnlib`` file (or a sequence of :class:`Property`) on a
     model (a path, or anything :func:`nnverify.load_model` takes).
 
@@ -50,7 +50,7 @@ def check(model, properties, options: VerifyOptions | None = None, on_result=Non
     for that property (or None). A Ctrl-C stops the run after the property in hand, whose sound partial
     result is kept; one that comes before the first result is raised (KeyboardInterrupt).
     """
-    opts = (options or VerifyOptions()).check()
+    opts = (options or VerifyOptions()).validated()
     net = load_model(model)
     if isinstance(properties, (str, Path)):
         props = load_properties(properties, net)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-from nnverify.network import Dense, LeakyReLU, ReLU
+from nnverify.model.network import Dense, LeakyReLU, ReLU
 
 MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (about 4 us per parameter and point)
 CONFIRM_PARAMS = 20_000  # up to this size every counterexample is also confirmed exactly

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from nnverify.fparith import ETA, U, down, up, widen
-from nnverify.network import Sigmoid, Tanh, _sigmoid
+from nnverify.model.network import Sigmoid, Tanh, _sigmoid
 
 
 def relu_slopes(lo, hi):

@@ -6,7 +6,7 @@ A linear lower bound of a row ``a · v_L`` of some layer's output is built backw
 
 starting from ``Lam = a``. An affine layer ``v_k = W v + b`` gives ``Lam W`` and ``c + Lam·b``. An
 activation with input bounds ``[l, u]`` is replaced by a line below it where the coefficient is
-positive and a line above it where it is negative (the relaxations of :mod:`nnverify.relax`: the ReLU
+positive and a line above it where it is negative (the relaxations of :mod:`nnverify.bounds.relax`: the ReLU
 triangle with the adaptive lower line, parallel lines for Tanh and Sigmoid). At the input, ``min
 Lam_0·x`` over the box is ``Lam_0+ · lower + Lam_0- · upper``; the upper bound is the same construction
 for ``-a``.
@@ -37,10 +37,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from nnverify.bounds.linear import linear_bounds
+from nnverify.bounds.relax import SMOOTH, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
-from nnverify.linear import linear_bounds
-from nnverify.network import Dense, ReLU
-from nnverify.relax import SMOOTH, relu_slopes, smooth_lines
+from nnverify.model.network import Dense, ReLU
 
 
 def _vmax(bounds):
@@ -202,7 +202,7 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     outputs): the input coefficients of the outputs' backward lower bounds. ``upper_needed=False``
     skips the backward pass for the outputs' upper bounds (they stay the forward ones: sound, looser),
     which saves work when only proofs of safety matter (``decide`` mode). ``prior`` (known bounds
-    entering the layers, see :mod:`nnverify.prior`) goes to the forward pass, so the units it proves
+    entering the layers, see :mod:`nnverify.bounds.prior`) goes to the forward pass, so the units it proves
     stable are not refined.
     """
     lo, hi, info = linear_bounds(layers, lower, upper, keep=True, prior=prior)

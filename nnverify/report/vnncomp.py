@@ -7,7 +7,7 @@ network on the inputs. Values are written with ``repr`` so that they read back e
 
 from __future__ import annotations
 
-from nnverify.check import Report
+from nnverify.report.run import Report
 
 
 def result_text(report: Report) -> str:

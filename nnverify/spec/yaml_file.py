@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from nnverify.errors import PropertyError
-from nnverify.spec import (
+from nnverify.spec.property import (
     MAX_ALTERNATIVES,
     All,
     Any,
@@ -35,7 +35,7 @@ from nnverify.spec import (
     NotArgmax,
     Property,
 )
-from nnverify.yaml_reader import MAX_VALUES, load_yaml, show
+from nnverify.spec.yaml_reader import MAX_VALUES, load_yaml, show
 
 FILE_KEYS = ("input_names", "output_names", "properties")
 PROPERTY_KEYS = ("name", "description", "inputs", "boxes", "output")
@@ -348,7 +348,7 @@ def input_names(path) -> list:
 
 def load_properties(path, net) -> tuple:
     """Properties from a ``.yaml``/``.yml`` or ``.vnnlib`` file, checked against ``net``'s sizes."""
-    from nnverify.vnnlib import read_vnnlib
+    from nnverify.spec.vnnlib import read_vnnlib
 
     path = Path(path)
     suffix = path.suffix.lower()

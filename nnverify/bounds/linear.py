@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from nnverify.bounds.interval import IBP, _ibp_dense
+from nnverify.bounds.relax import relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, gamma, valid
-from nnverify.interval import IBP, _ibp_dense
-from nnverify.network import Dense, ReLU, Sigmoid, Tanh
-from nnverify.relax import relu_slopes, smooth_lines
+from nnverify.model.network import Dense, ReLU, Sigmoid, Tanh
 
 
 class _State:
@@ -109,7 +109,7 @@ def _lin_relu(layer: ReLU, s: _State, box):
 
 
 def _lin_smooth(layer, s: _State, box):
-    """Tanh and Sigmoid: the parallel lines of :func:`nnverify.relax.smooth_lines` (slope
+    """Tanh and Sigmoid: the parallel lines of :func:`nnverify.bounds.relax.smooth_lines` (slope
     ``lam = min f'`` on the unit's bounds, through ``(l, f(l))`` below and ``(u, f(u))`` above) applied to
     the unit's lower and upper linear functions; ``lam >= 0`` keeps each on its side."""
     c, r, xa = box

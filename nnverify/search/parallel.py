@@ -140,7 +140,7 @@ class ParallelBound:
             with warnings.catch_warnings():  # workers are forked here, on first use; see _FORK_WARNING
                 warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
                 futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
-        except Exception:  # noqa: BLE001 - no workers (daemonic process, no fork, no resources): do it all here
+        except Exception:
             shutdown()
             self.losses = 3  # and do not try again in this search
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)

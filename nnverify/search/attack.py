@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from nnverify.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, forward_layers
-from nnverify.volume import midpoint, sides, uniform
+from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, forward_layers
+from nnverify.spec.volume import midpoint, sides, uniform
 
 
 def _backward(layers, acts, g):

@@ -14,6 +14,17 @@ class Status(str, Enum):
     UNKNOWN = "unknown"  # neither, within the budget
 
 
+class StopReason(str, Enum):
+    """Why a search stopped. A ``str`` enum: it compares equal to, and serialises as, its value."""
+
+    DECIDED = "decided"  # every box decided (or, with decide=True, the status is known)
+    PRECISION = "precision"  # upper - lower <= precision
+    TIMEOUT = "timeout"  # the time budget ran out
+    MAX_BOXES = "max_boxes"  # the box budget ran out
+    MAX_DEPTH = "max_depth"  # every box left is at max_depth: no further split
+    INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM
+
+
 @dataclass(frozen=True)
 class ViolationRate:
     """The share of the input domain (by volume) where the property fails.
@@ -54,11 +65,15 @@ class Result:
     counterexample: Counterexample | None
     boxes: int
     seconds: float
-    stop_reason: str  # decided, precision, timeout, max_boxes, max_depth, interrupted
+    stop_reason: StopReason
     volumes: dict  # domain, safe, violated, unknown
     method: str = "crown"
     split: str = ""
     regions: dict | None = None  # with keep_boxes: {"safe"|"violated"|"unknown": (lower, upper)}
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", Status(self.status))
+        object.__setattr__(self, "stop_reason", StopReason(self.stop_reason))
 
     @property
     def name(self) -> str:
@@ -83,7 +98,7 @@ class Result:
             },
             "boxes": self.boxes,
             "seconds": round(self.seconds, 4),
-            "stop_reason": self.stop_reason,
+            "stop_reason": self.stop_reason.value,
             "volumes": self.volumes,
             "property": self.property.to_json(),
         }

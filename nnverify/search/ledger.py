@@ -1,8 +1,8 @@
 """The ledger of a search: what share of the domain is proved safe, proved violated or still unknown.
 
-It owns the volume accounting of :mod:`nnverify.volume` (shares of the domain, summed exactly) and
+It owns the volume accounting of :mod:`nnverify.spec.volume` (shares of the domain, summed exactly) and
 turns it into the sound violation rate, the statistical estimate of the unknown part, and the
-:class:`~nnverify.result.Result`, checking the invariants every result must satisfy.
+:class:`~nnverify.report.result.Result`, checking the invariants every result must satisfy.
 
 Memory stays bounded however long a search runs: boxes left unknown at ``max_depth`` (leaves) are
 counted, not kept; a weighted reservoir of :data:`LEAF_SAMPLE` of them (Efraimidis and Spirakis'
@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.result import Result, Status, ViolationRate
-from nnverify.volume import Domain, ExactSum, uniform
+from nnverify.report.result import Result, Status, ViolationRate
+from nnverify.spec.volume import Domain, ExactSum, uniform
 
 LEAF_SAMPLE = 4096  # leaf boxes kept for the estimate of the unknown part
 

@@ -1,1 +1,0 @@
-"""The ``nnverify`` command line: a thin click layer over :func:`nnverify.check`."""

@@ -1,0 +1,5 @@
+"""``python -m nnverify ...`` is the ``nnverify`` command."""
+
+from nnverify.cli.main import main
+
+main()

@@ -1,0 +1,1 @@
+"""The ``nnverify`` command line: a thin layer over the library (see :mod:`nnverify.cli.main`)."""
