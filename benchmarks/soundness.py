@@ -936,7 +936,7 @@ def judge_bounds(case, net, enet, lo, hi, label, points=None, methods=None):
         res = case.call(f"bounds[{m}] {label}", nnverify.compute_bounds, net, lo, hi, method=m)
         if res is None:
             continue
-        blo, bhi = np.asarray(res[0], dtype=np.float64), np.asarray(res[1], dtype=np.float64)
+        blo, bhi = np.asarray(res.lower, dtype=np.float64), np.asarray(res.upper, dtype=np.float64)
         if np.any(np.isnan(blo)) or np.any(np.isnan(bhi)):
             case.unsound(f"bounds[{m}] {label}: NaN in the bounds lo={fmt(blo)} hi={fmt(bhi)}")
             continue
@@ -994,7 +994,7 @@ def judge_margins(case, net, enet, prop, lo, hi):
             res = case.call(f"margin bounds[{name}]", fn, layers, lo[None, :], hi[None, :], upper_needed=upper_needed)
             if res is None:
                 continue
-            mlo, mhi = np.asarray(res[0]), np.asarray(res[1])
+            mlo, mhi = np.asarray(res.lower), np.asarray(res.upper)
             if np.any(np.isnan(mlo)) or (upper_needed and np.any(np.isnan(mhi))):
                 case.unsound(f"margin bounds[{name}, upper_needed={upper_needed}]: NaN lo={fmt(mlo)} hi={fmt(mhi)}")
                 continue
@@ -2316,7 +2316,7 @@ def case_onnx(case):
             res = case.call(f"bounds[{m}] point", nnverify.compute_bounds, net, x, x, method=m)
             if res is None:
                 continue
-            blo, bhi = np.asarray(res[0]).reshape(-1), np.asarray(res[1]).reshape(-1)
+            blo, bhi = np.asarray(res.lower).reshape(-1), np.asarray(res.upper).reshape(-1)
             if np.any(np.isnan(blo)) or np.any(np.isnan(bhi)):
                 case.unsound(f"bounds[{m}] of a point: NaN; x={fmt(x)} ops={desc}")
                 break

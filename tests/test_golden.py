@@ -61,21 +61,21 @@ def _compute():
             k = f"{key}_{name}"
             out[k + "_lo"], out[k + "_hi"] = fn(layers, lo, hi)
             got = fn(layers, lo, hi, keep=True)
-            for i, (pl, ph) in enumerate(got[2]["pre"]):
+            for i, (pl, ph) in enumerate(got.pre):
                 out[f"{k}_pre{i}_lo"], out[f"{k}_pre{i}_hi"] = pl, ph
-            if "coef" in got[2]:
-                out[k + "_coef"] = got[2]["coef"]
-            out[k + "_dlo"] = fn(layers, lo, hi, upper_needed=False)[0]
+            if got.coef is not None:
+                out[k + "_coef"] = got.coef
+            out[k + "_dlo"] = fn(layers, lo, hi, upper_needed=False).lower
             prior = [None] * len(layers)
             for i, layer in enumerate(layers):
                 if not isinstance(layer, Dense):
-                    pl, ph = got[2]["pre"][i]
+                    pl, ph = got.pre[i]
                     prior[i] = (pl + 0.25 * (ph - pl), ph - 0.25 * (ph - pl))
-            out[k + "_plo"], out[k + "_phi"] = fn(layers, lo, hi, prior=prior)[:2]
+            out[k + "_plo"], out[k + "_phi"] = fn(layers, lo, hi, prior=prior)
             rows = np.zeros(lo.shape[0], dtype=np.int64)
             scale = np.ones(lo.shape[1])
             for split, heuristic in sorted(split_mod.SPLITS.items()):
-                out[f"{k}_split_{split}"] = heuristic(layers, lo, hi, scale, rows, got[2])
+                out[f"{k}_split_{split}"] = heuristic(layers, lo, hi, scale, rows, got)
     return out
 
 

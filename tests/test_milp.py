@@ -16,9 +16,8 @@ pytest.importorskip("cvxpy")
 
 def _decide(net, prop, lo, hi):
     spec = _Spec(net, prop)
-    m_lo, m_hi, info = get_method("linear")(spec.layers, lo[None, :], hi[None, :], keep=True)
-    pre = [(a[0], b[0]) for a, b in info["pre"]]
-    return decide_box(spec.layers, lo, hi, pre, spec.groups, (m_lo[0], m_hi[0]))
+    box = get_method("linear")(spec.layers, lo[None, :], hi[None, :], keep=True).select(0)
+    return decide_box(spec.layers, lo, hi, box.pre, spec.groups, (box.lower, box.upper))
 
 
 def test_milp_agrees_with_brute_force_on_small_relu_nets():

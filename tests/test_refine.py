@@ -31,11 +31,11 @@ def cancelling():
 def test_refinement_recovers_a_cancellation_by_hand():
     layers = cancelling()
     lo, hi = np.array([[-1.0]]), np.array([[1.0]])
-    _, _, lin = linear_bounds(layers, lo, hi, keep=True)
-    _, _, cro = crown_bounds(layers, lo, hi, keep=True)
-    assert lin["pre"][5][0][0, 0] == pytest.approx(-0.1, abs=1e-9)
-    assert cro["pre"][5][0][0, 0] == pytest.approx(0.1, abs=1e-9) and cro["pre"][5][0][0, 0] <= 0.1
-    assert cro["pre"][5][1][0, 0] >= 0.5
+    lin = linear_bounds(layers, lo, hi, keep=True)
+    cro = crown_bounds(layers, lo, hi, keep=True)
+    assert lin.pre[5][0][0, 0] == pytest.approx(-0.1, abs=1e-9)
+    assert cro.pre[5][0][0, 0] == pytest.approx(0.1, abs=1e-9) and cro.pre[5][0][0, 0] <= 0.1
+    assert cro.pre[5][1][0, 0] >= 0.5
 
 
 @settings(max_examples=30, deadline=None)
@@ -48,9 +48,9 @@ def test_refined_and_handed_down_bounds_contain_sampled_points(seed, depth, widt
     layers = net.layers
     lo, hi = random_box(rng, d, box_width)
     # bound the parent, hand its bounds down (float32, outward) to one half of it
-    _, _, parent = crown_bounds(layers, lo[None], hi[None], keep=True)
+    parent = crown_bounds(layers, lo[None], hi[None], keep=True)
     prior = Prior(layers, d)
-    known = prior.unpack(prior.pack(parent["pre"]))
+    known = prior.unpack(prior.pack(parent.pre))
     cut = int(rng.integers(d))
     c_lo, c_hi = lo.copy(), hi.copy()
     c_lo[cut] = 0.5 * (lo[cut] + hi[cut])
@@ -58,13 +58,13 @@ def test_refined_and_handed_down_bounds_contain_sampled_points(seed, depth, widt
     acts = forward_layers(layers, x, keep=True)
     with_prior = crown_bounds(layers, c_lo[None], c_hi[None], keep=True, prior=known)
     without = crown_bounds(layers, c_lo[None], c_hi[None], keep=True)
-    for a, b, info in (with_prior, without):
-        assert np.all(acts[-1] >= a) and np.all(acts[-1] <= b)
-        for k, (p_lo, p_hi) in enumerate(info["pre"]):
+    for got in (with_prior, without):
+        assert np.all(acts[-1] >= got.lower) and np.all(acts[-1] <= got.upper)
+        for k, (p_lo, p_hi) in enumerate(got.pre):
             assert np.all(acts[k] >= p_lo) and np.all(acts[k] <= p_hi), k
     # the handed-down bounds are used: every layer's bounds lie inside them. (They need not be inside
     # the bounds found without them: tighter bounds can flip an adaptive lower line for the worse.)
-    for k, got in enumerate(with_prior[2]["pre"]):
+    for k, got in enumerate(with_prior.pre):
         if known[k] is not None:
             assert np.all(got[0] >= known[k][0]) and np.all(got[1] <= known[k][1])
 
@@ -99,12 +99,12 @@ def test_parallel_bounds_equal_the_serial_ones(rng):
     lo, hi = c - 0.3, c + 0.3
     serial = crown_bounds(net.layers, lo, hi, keep=True)
     parallel = ParallelBound(crown_bounds, 3)(net.layers, lo, hi, keep=True)
-    np.testing.assert_allclose(parallel[0], serial[0], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(parallel[1], serial[1], rtol=1e-12, atol=1e-12)
-    for (a, b), (p, q) in zip(serial[2]["pre"], parallel[2]["pre"]):
-        np.testing.assert_allclose(p, a, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(q, b, rtol=1e-12, atol=1e-12)
-    assert parallel[2]["coef"].shape == serial[2]["coef"].shape
+    # the same arithmetic on the same rows: bit for bit
+    assert np.array_equal(parallel.lower, serial.lower) and np.array_equal(parallel.upper, serial.upper)
+    assert len(parallel.pre) == len(serial.pre)
+    for (a, b), (p, q) in zip(serial.pre, parallel.pre):
+        assert np.array_equal(p, a) and np.array_equal(q, b)
+    assert np.array_equal(parallel.coef, serial.coef)
 
 
 def test_one_and_two_processes_agree_on_a_search(rng):

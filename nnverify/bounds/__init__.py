@@ -1,8 +1,8 @@
 """Bound methods chosen by name, and the property margin folded into the last layer.
 
 ``compute_bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
-``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> (lower, upper[, info])`` on
-batches (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.bounds.prior`); :data:`METHODS`
+``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> Bounds`` on
+batches (:class:`~nnverify.bounds.base.Bounds`: ``pre`` and ``coef`` filled with ``keep=True``) (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.bounds.prior`); :data:`METHODS`
 maps names to them, so adding a method means adding an entry here, not editing the layers. With
 ``upper_needed=False`` a method may return looser (still sound) upper bounds to save work.
 
@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from nnverify.bounds.base import Bounds
 from nnverify.bounds.crown import crown_bounds
 from nnverify.bounds.interval import interval_bounds
 from nnverify.bounds.linear import linear_bounds
 from nnverify.errors import OptionsError, PropertyError
-from nnverify.fparith import valid
 from nnverify.model.network import Dense, FusionOverflow, Network, compose
 
 
@@ -37,17 +37,9 @@ class _Valid:
         self.__name__ = fn.__name__
         self.__doc__ = fn.__doc__
 
-    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None) -> Bounds:
         with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
-            out = self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
-        lo, hi = valid(*out[:2])
-        if not keep:
-            return lo, hi
-        info = dict(out[2])
-        info["pre"] = [valid(a, b) for a, b in info["pre"]]
-        if "coef" in info:
-            info["coef"] = np.nan_to_num(info["coef"], nan=0.0, posinf=0.0, neginf=0.0)  # heuristics only
-        return lo, hi, info
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior).valid()
 
 
 METHODS = {
@@ -64,19 +56,18 @@ def get_method(name: str):
         raise OptionsError(f"unknown bound method {name!r}; choose one of {', '.join(sorted(METHODS))}") from None
 
 
-def compute_bounds(net: Network, lower, upper, method: str = "interval"):
+def compute_bounds(net: Network, lower, upper, method: str = "interval") -> Bounds:
     """Sound bounds on the outputs of ``net`` over the boxes ``[lower, upper]``.
 
     ``lower`` and ``upper`` have shape (n, n_inputs) for a batch of boxes, or (n_inputs,) for one; the
-    result has shape (n, n_outputs) or (n_outputs,). Every output value of every point of a box lies
-    inside its computed interval, for the exact real-number semantics of the stored weights.
+    result's ``lower`` and ``upper`` have shape (n, n_outputs) or (n_outputs,) (it unpacks as
+    ``lower, upper``). Every output value of every point of a box lies inside its computed interval,
+    for the exact real-number semantics of the stored weights.
     """
     fn = get_method(method)
     lo, hi = _as_batch(net, lower, upper)
-    out_lo, out_hi = fn(net.layers, lo, hi)
-    if np.ndim(lower) == 1:
-        return out_lo[0], out_hi[0]
-    return out_lo, out_hi
+    out = fn(net.layers, lo, hi)
+    return out.select(0) if np.ndim(lower) == 1 else out
 
 
 def _as_batch(net, lower, upper):

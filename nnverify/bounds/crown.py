@@ -39,6 +39,7 @@ import numpy as np
 
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import SMOOTH, relu_slopes, smooth_lines
+from nnverify.bounds.base import Bounds
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
 from nnverify.model.network import Dense, ReLU
 
@@ -198,17 +199,19 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
 def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Forward linear bounds, refined backwards for the unstable ReLU units and the outputs.
 
-    With ``keep=True`` also returns ``pre`` (the bounds entering each layer) and ``coef`` (n, d,
-    outputs): the input coefficients of the outputs' backward lower bounds. ``upper_needed=False``
+    With ``keep=True`` the :class:`~nnverify.bounds.base.Bounds` also hold ``pre`` (the bounds
+    entering each layer) and ``coef`` (n, d, outputs): the input coefficients of the outputs' backward
+    lower bounds. ``upper_needed=False``
     skips the backward pass for the outputs' upper bounds (they stay the forward ones: sound, looser),
     which saves work when only proofs of safety matter (``decide`` mode). ``prior`` (known bounds
     entering the layers, see :mod:`nnverify.bounds.prior`) goes to the forward pass, so the units it proves
     stable are not refined.
     """
-    lo, hi, info = linear_bounds(layers, lower, upper, keep=True, prior=prior)
+    fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
     if not any(isinstance(layer, Dense) for layer in layers):
-        return (lo, hi, info) if keep else (lo, hi)
-    pre = list(info["pre"]) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
+        return fwd if keep else Bounds(fwd.lower, fwd.upper)
+    lo, hi = fwd.lower, fwd.upper
+    pre = list(fwd.pre) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
@@ -227,5 +230,5 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     if upper_needed:
         hi = np.fmin(hi, -both[:, m:])
     if keep:
-        return lo, hi, {"pre": pre[:-1], "coef": np.transpose(lam[:, :m, :], (0, 2, 1))}
-    return lo, hi
+        return Bounds(lo, hi, tuple(pre[:-1]), np.transpose(lam[:, :m, :], (0, 2, 1)))
+    return Bounds(lo, hi)

@@ -19,6 +19,7 @@ All functions take and return batches: ``lower`` and ``upper`` of shape (n, size
 
 import numpy as np
 
+from nnverify.bounds.base import Bounds
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up, valid, widen
 from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
 
@@ -89,8 +90,8 @@ IBP = {
 def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Propagate a batch of boxes through ``layers``.
 
-    Returns ``(lower, upper)`` of the output, or with ``keep=True`` also a dict whose ``pre`` lists
-    the bounds entering each layer (the pre-activation bounds the split heuristics look at).
+    Returns the :class:`~nnverify.bounds.base.Bounds` of the output; with ``keep=True`` its ``pre``
+    lists the bounds entering each layer (the pre-activation bounds the split heuristics look at).
     ``prior`` (one entry per layer, None or known bounds entering it, see :mod:`nnverify.bounds.prior`) is
     intersected with the bounds entering each layer.
     """
@@ -101,4 +102,4 @@ def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool
         if keep:
             pre.append((lower, upper))
         lower, upper = IBP[type(layer)](layer, lower, upper)
-    return (lower, upper, {"pre": pre}) if keep else (lower, upper)
+    return Bounds(lower, upper, tuple(pre) if keep else None)

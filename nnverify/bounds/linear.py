@@ -27,6 +27,7 @@ import numpy as np
 
 from nnverify.bounds.interval import IBP, _ibp_dense
 from nnverify.bounds.relax import relu_slopes, smooth_lines
+from nnverify.bounds.base import Bounds
 from nnverify.fparith import ETA, SLACK, U, gamma, valid
 from nnverify.model.network import Dense, ReLU, Sigmoid, Tanh
 
@@ -145,8 +146,9 @@ LINEAR = {Dense: _lin_dense, ReLU: _lin_relu, Tanh: _lin_smooth, Sigmoid: _lin_s
 def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Bounds of a batch of boxes through ``layers`` by forward symbolic linear bounds.
 
-    With ``keep=True`` also returns a dict with ``pre`` (the bounds entering each layer) and
-    ``coef`` (n, d, outputs): the input coefficients of the outputs' lower linear bounds. ``prior``
+    With ``keep=True`` the :class:`~nnverify.bounds.base.Bounds` also hold ``pre`` (the bounds
+    entering each layer) and ``coef`` (n, d, outputs): the input coefficients of the outputs' lower
+    linear bounds. ``prior``
     (one entry per layer, None or known bounds entering it) is intersected with each layer's
     concrete bounds, which the relaxations of the following layers then use.
     """
@@ -168,5 +170,5 @@ def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool =
             pre.append((s.lo, s.hi))
         s = LINEAR.get(type(layer), _lin_constant)(layer, s, box)
     if keep:
-        return s.lo, s.hi, {"pre": pre, "coef": s.Ll[:, :-1, :]}
-    return s.lo, s.hi
+        return Bounds(s.lo, s.hi, tuple(pre), s.Ll[:, :-1, :])
+    return Bounds(s.lo, s.hi)

@@ -126,14 +126,6 @@ class _Spec:
         return safe, violated
 
 
-def _select(info, mask):
-    """The part of a bound method's ``info`` that belongs to the boxes in ``mask``."""
-    out = {}
-    for key, value in info.items():
-        out[key] = [(a[mask], b[mask]) for a, b in value] if key == "pre" else value[mask]
-    return out
-
-
 def verify(net, prop: Property, options: VerifyOptions | None = None, progress=None, **overrides) -> Result:
     """Verify ``prop`` on ``net`` by bisection; see :class:`VerifyOptions` for the budget.
 
@@ -358,8 +350,9 @@ class _Search:
                 self.ledger.add_violated(lower, upper)
             return
         # in decide mode only proofs of safety need tight bounds: a violation is decided by a point
-        m_lo, m_hi, info = self.bound(spec.layers, lower, upper, keep=True, upper_needed=not opts.decide,
-                                      prior=self.prior.unpack(known))
+        bounds = self.bound(spec.layers, lower, upper, keep=True, upper_needed=not opts.decide,
+                            prior=self.prior.unpack(known))
+        m_lo, m_hi = bounds.lower, bounds.upper
         safe, violated = spec.classify(m_lo, m_hi)
         unknown = ~(safe | violated)
         if self.cex is None and violated.any():
@@ -377,9 +370,9 @@ class _Search:
                 with np.errstate(invalid="ignore", over="ignore"):
                     self.falsify(u_lo, u_hi, np.nan_to_num(y @ spec.A.T - spec.b, nan=np.inf))
             if not unknown.all():
-                info = _select(info, unknown)
+                bounds = bounds.select(unknown)
             targets = target_rows(m_lo[unknown], m_hi[unknown], spec.groups, hit)
-            dims = self.split(spec.layers, u_lo, u_hi, self.scale, targets, info)
+            dims = self.split(spec.layers, u_lo, u_hi, self.scale, targets, bounds)
             rows = np.arange(u_lo.shape[0])
             mid = midpoint(u_lo[rows, dims], u_hi[rows, dims])
             can = (u_depth < opts.max_depth) & (mid > u_lo[rows, dims]) & (mid < u_hi[rows, dims])
@@ -391,7 +384,7 @@ class _Search:
                     leaf &= ~point
             if leaf.any():
                 if opts.complete:
-                    self.exact(u_lo[leaf], u_hi[leaf], _select(info, leaf), m_lo[unknown][leaf], m_hi[unknown][leaf])
+                    self.exact(u_lo[leaf], u_hi[leaf], bounds.select(leaf))
                 else:
                     self.ledger.add_leaves(u_lo[leaf], u_hi[leaf])
             if can.any():
@@ -399,7 +392,7 @@ class _Search:
                 left_hi, right_lo = u_hi[can].copy(), u_lo[can].copy()
                 left_hi[np.arange(r.size), d] = mv
                 right_lo[np.arange(r.size), d] = mv
-                handed = self.prior.pack([(a[can], b[can]) for a, b in info["pre"]])
+                handed = self.prior.pack(bounds.select(can).pre)
                 children = (np.concatenate([u_lo[can], right_lo]), np.concatenate([left_hi, u_hi[can]]),
                             np.concatenate([u_depth[can] + 1, u_depth[can] + 1]), np.concatenate([handed, handed]))
         # commit
@@ -418,7 +411,7 @@ class _Search:
             else:
                 self.ledger.add_safe(x[k:k + 1], x[k:k + 1])
 
-    def exact(self, lower, upper, info, m_lo, m_hi):
+    def exact(self, lower, upper, bounds):
         """Decide boxes that cannot be split any further with the MILP of :mod:`nnverify.search.milp`: a safe box
         counts as safe, a box with a confirmed counterexample stays unknown in volume (it contains a
         violation, not only violations), anything else stays unknown."""
@@ -428,9 +421,9 @@ class _Search:
             if remaining is not None and remaining <= 0:
                 left.append(i)
                 continue
-            pre = [(a[i], b[i]) for a, b in info["pre"]]
-            status, x = decide_box(self.spec.layers, lower[i], upper[i], pre, self.spec.groups, (m_lo[i], m_hi[i]),
-                                   remaining)
+            box = bounds.select(i)
+            status, x = decide_box(self.spec.layers, lower[i], upper[i], box.pre, self.spec.groups,
+                                   (box.lower, box.upper), remaining)
             self.ledger.exact_boxes += 1
             if status == "safe":
                 self.ledger.add_safe(lower[i:i + 1], upper[i:i + 1], exact=True)

@@ -35,6 +35,8 @@ from contextlib import nullcontext
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from nnverify.bounds.base import Bounds
+
 _pool = None
 _pool_workers = 0
 # Python 3.12+ warns when a process with several threads forks. Here the other threads are BLAS's,
@@ -91,20 +93,6 @@ def shutdown():
 atexit.register(shutdown)
 
 
-def _join(parts):
-    """Concatenate the (lower, upper, info) results of consecutive parts of a batch."""
-    lo = np.concatenate([p[0] for p in parts])
-    hi = np.concatenate([p[1] for p in parts])
-    info = {}
-    for key, value in parts[0][2].items():
-        if key == "pre":
-            info[key] = [(np.concatenate([p[2][key][k][0] for p in parts]),
-                          np.concatenate([p[2][key][k][1] for p in parts])) for k in range(len(value))]
-        else:
-            info[key] = np.concatenate([p[2][key] for p in parts])
-    return lo, hi, info
-
-
 class ParallelBound:
     """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` processes per batch; batches
     of fewer than ``2 * min_part`` boxes stay in this process.
@@ -130,7 +118,7 @@ class ParallelBound:
 
         def part(a, b):
             p = None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
-            return (layers, lower[a:b], upper[a:b]), {"keep": True, "upper_needed": upper_needed, "prior": p}
+            return (layers, lower[a:b], upper[a:b]), {"keep": keep, "upper_needed": upper_needed, "prior": p}
 
         cuts = np.linspace(0, n, parts + 1).astype(int)
         spans = list(zip(cuts[:-1], cuts[1:]))
@@ -155,6 +143,6 @@ class ParallelBound:
                 shutdown()
                 args, kw = part(*span)
                 results.append(self.fn(*args, **kw))
-        lo, hi, info = _join(results)
+        out = Bounds.concat(results)
         self.losses = self.losses + 1 if time.perf_counter() - t0 > 0.9 * alone else 0
-        return (lo, hi, info) if keep else (lo, hi)
+        return out if keep else Bounds(out.lower, out.upper)

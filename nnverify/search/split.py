@@ -13,9 +13,9 @@
 Each box has a *target row* (:func:`target_rows`): for a box whose centre is safe, the margin row
 closest to a proof of safety within the unsafe alternative furthest from it; for a box whose centre
 violates alternative ``k``, the row of ``k`` furthest from a proof of violation. A heuristic is
-``f(layers, lower, upper, scale, rows, info) -> dims``, where ``info`` is what the bound method kept
-(``pre``: the bounds entering each layer; ``coef``: the linear method's input coefficients of the
-margin rows). Heuristics steer the search only; they never affect soundness.
+``f(layers, lower, upper, scale, rows, bounds) -> dims``, where ``bounds`` is what the bound method
+kept (a :class:`~nnverify.bounds.base.Bounds`: ``pre``, the bounds entering each layer; ``coef``, the
+input coefficients of the margin rows' lower linear bounds), or None. Heuristics steer the search only; they never affect soundness.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from nnverify.bounds.relax import SMOOTH
 from nnverify.model.network import Dense, LeakyReLU, ReLU
 
 
-def split_widest(layers, lower, upper, scale, rows, info):
+def split_widest(layers, lower, upper, scale, rows, bounds):
     return np.argmax((upper - lower) / scale, axis=1)
 
 
@@ -66,14 +66,14 @@ def _derivative(layer, lo, hi):
     raise TypeError(layer)
 
 
-def split_smear(layers, lower, upper, scale, rows, info):
-    return _pick(_gradient_smear(layers, lower, upper, rows, info), lower, upper, scale)
+def split_smear(layers, lower, upper, scale, rows, bounds):
+    return _pick(_gradient_smear(layers, lower, upper, rows, bounds), lower, upper, scale)
 
 
-def split_coef(layers, lower, upper, scale, rows, info):
-    if info is None or "coef" not in info:
-        return split_smear(layers, lower, upper, scale, rows, info)
-    smear = np.abs(info["coef"][np.arange(lower.shape[0]), :, rows]) * (upper - lower)
+def split_coef(layers, lower, upper, scale, rows, bounds):
+    if bounds is None or bounds.coef is None:
+        return split_smear(layers, lower, upper, scale, rows, bounds)
+    smear = np.abs(bounds.coef[np.arange(lower.shape[0]), :, rows]) * (upper - lower)
     return _pick(smear, lower, upper, scale)
 
 
@@ -86,8 +86,9 @@ def _pick(smear, lower, upper, scale):
     return dims
 
 
-def _gradient_smear(layers, lower, upper, rows, info):
-    seen = info["pre"] if info is not None else interval_bounds(layers, lower, upper, keep=True)[2]["pre"]
+def _gradient_smear(layers, lower, upper, rows, bounds):
+    seen = (bounds if bounds is not None and bounds.pre is not None
+            else interval_bounds(layers, lower, upper, keep=True)).pre
     g_lo = g_hi = layers[-1].W[rows]  # (n, k): the exact gradient of the chosen margin row
     for layer, (lo, hi) in zip(reversed(layers[:-1]), reversed(seen[:-1])):
         if isinstance(layer, Dense):

@@ -1,0 +1,62 @@
+"""The value every bound method returns: :class:`Bounds`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nnverify.fparith import valid
+
+
+@dataclass(frozen=True, eq=False)
+class Bounds:
+    """Sound bounds of a batch of ``n`` boxes through some layers.
+
+    * ``lower``, ``upper`` (n, outputs): every output of every point of box ``i`` lies in
+      ``[lower[i], upper[i]]``, for the real-number semantics of the stored weights;
+    * ``pre`` (with ``keep=True``): per layer, the ``(lower, upper)`` bounds entering it, each (n, units):
+      what the split heuristics, the bounds handed to child boxes (:mod:`nnverify.bounds.prior`) and
+      the exact check (:mod:`nnverify.search.milp`) use;
+    * ``coef`` (with ``keep=True``, linear and crown): (n, inputs, outputs), the input coefficients of
+      the outputs' lower linear bounds (a split heuristic's input; never evidence).
+
+    It unpacks as ``lower, upper``.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    pre: tuple | None = None
+    coef: np.ndarray | None = None
+
+    def __iter__(self):
+        return iter((self.lower, self.upper))
+
+    def __len__(self) -> int:
+        return self.lower.shape[0]
+
+    def select(self, mask) -> Bounds:
+        """The bounds of the boxes that ``mask`` (a boolean mask or indices) picks."""
+        pre = None if self.pre is None else tuple((a[mask], b[mask]) for a, b in self.pre)
+        coef = None if self.coef is None else self.coef[mask]
+        return Bounds(self.lower[mask], self.upper[mask], pre, coef)
+
+    @staticmethod
+    def concat(parts) -> Bounds:
+        """The bounds of consecutive parts of a batch, as one."""
+        parts = list(parts)
+        first = parts[0]
+        pre = None
+        if first.pre is not None:
+            pre = tuple((np.concatenate([p.pre[k][0] for p in parts]), np.concatenate([p.pre[k][1] for p in parts]))
+                        for k in range(len(first.pre)))
+        coef = None if first.coef is None else np.concatenate([p.coef for p in parts])
+        return Bounds(np.concatenate([p.lower for p in parts]), np.concatenate([p.upper for p in parts]), pre, coef)
+
+    def valid(self) -> Bounds:
+        """These bounds with every end that cannot bound a real number (NaN, a lower ``+inf``, an upper
+        ``-inf``: overflow, see :func:`nnverify.fparith.valid`) replaced by the infinite bound on its
+        side, ``pre`` included; NaN or infinite ``coef`` entries become 0 (they only steer)."""
+        pre = None if self.pre is None else tuple(valid(a, b) for a, b in self.pre)
+        coef = None if self.coef is None else np.nan_to_num(self.coef, nan=0.0, posinf=0.0, neginf=0.0)
+        return Bounds(*valid(self.lower, self.upper), pre, coef)
