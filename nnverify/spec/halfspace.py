@@ -1,0 +1,221 @@
+"""The share of a box on one side of a hyperplane, as a sound lower bound, in exact arithmetic.
+
+For an affine function ``f(x) = a · x + c`` and a box ``[l, u]``, :func:`share_below` bounds from
+below the share (volume over the box's volume) of ``{x in box : f(x) <= 0}`` (``< 0`` when strict).
+This is what turns a linear bound of a property margin over a box into a proved part of the box
+without splitting it (issue 12: partial volumes).
+
+**The formula.** With ``x_i = l_i + w_i t_i`` (``t`` uniform on the unit cube, over the box's
+non-degenerate inputs), ``f(x) <= 0`` is ``sum_i b_i t_i <= s`` with ``b_i = a_i w_i`` and
+``s = -(c + a · l)``. A negative ``b_i`` is turned positive by ``t_i -> 1 - t_i`` (which moves ``-b_i``
+to the right-hand side). For positive ``b`` the share is the cumulative distribution of a weighted
+sum of uniforms (inclusion–exclusion over the cube's vertices)::
+
+    F(s) = sum over subsets S of {1..d} of (-1)^|S| (s - b_S)_+^d  /  (d! prod_i b_i)
+
+**Sound under rounding, by not rounding.** Every float is a dyadic rational, so ``b``, ``s`` and
+``F(s)`` are computed exactly with Python integers (all values scaled to one power of two) and only
+the final quotient is rounded, downwards. The formula's catastrophic cancellation (terms far larger
+than their alternating sum) then costs digits of nothing. Two reductions keep it small, both
+lower bounds: a coefficient below ``2^-DROP_BITS`` of the largest is dropped and its whole
+weight moved to the right-hand side (``b_i t_i <= b_i``, so the smaller set lies inside the exact
+one); beyond ``MAX_DIMS`` coefficients the smallest are dropped the same way. Only subsets with
+``b_S < s`` contribute; when ``s`` is past the middle, the complement ``1 - F(sum b - s)`` has fewer.
+
+A boundary (``f = 0``) has volume 0 unless no coefficient is left, so strictness matters only then.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+
+from nnverify.fparith import ETA, SLACK, U, gamma
+
+DROP_BITS = 48  # coefficients below 2^-48 of the largest are moved to the constant (a lower bound)
+MAX_DIMS = 16  # at most this many coefficients enter the vertex sum (2^16 subsets at worst)
+
+
+def _scaled(values) -> tuple:
+    """Exact rationals (Fractions) as integers over one common power of two: ``(ints, shift)`` with
+    ``value = int * 2^-shift``."""
+    dens = [v.denominator for v in values]
+    shift = max(d.bit_length() - 1 for d in dens) if dens else 0
+    return [v.numerator * ((1 << shift) // v.denominator) for v in values], shift
+
+
+def _cdf(b: list, s: int) -> Fraction:
+    """Exact ``P(sum_i b_i t_i <= s)`` for positive integers ``b`` and an integer ``s``, ``t`` uniform
+    on the unit cube (the boundary has volume 0)."""
+    total = sum(b)
+    if s <= 0:
+        return Fraction(0)
+    if s >= total:
+        return Fraction(1)
+    if 2 * s > total:  # the complement has fewer vertices below it: 1 - P(sum b (1 - t) < total - s)
+        return 1 - _cdf(b, total - s)
+    d = len(b)
+    order = sorted(b, reverse=True)
+    acc = 0
+
+    def walk(k, used, sign):  # subsets with b_S < s, largest coefficients first
+        nonlocal acc
+        acc += sign * (s - used) ** d
+        for j in range(k, d):
+            nxt = used + order[j]
+            if nxt < s:
+                walk(j + 1, nxt, -sign)
+
+    walk(0, 0, 1)
+    return Fraction(acc, math.factorial(d) * math.prod(b))
+
+
+def share_below_exact(a, c, lower, upper, strict: bool = False) -> Fraction:
+    """A lower bound (exact rational) of the share of the box where ``a · x + c <= 0`` (``< 0`` if
+    ``strict``); ``c`` may be a sequence of floats, summed exactly. Degenerate inputs (``l == u``)
+    enter the constant."""
+    const = sum((Fraction(float(v)) for v in np.atleast_1d(c)), Fraction(0))
+    coefs = []
+    for ai, li, ui in zip(np.asarray(a, dtype=np.float64), np.asarray(lower, dtype=np.float64),
+                          np.asarray(upper, dtype=np.float64)):
+        fa, fl = Fraction(float(ai)), Fraction(float(li))
+        const += fa * fl
+        if ui > li and ai != 0:
+            coefs.append(fa * (Fraction(float(ui)) - fl))
+    # sum b_i t_i <= s, with every b_i > 0 (t_i -> 1 - t_i where b_i < 0)
+    s = -const
+    b = []
+    for bi in coefs:
+        if bi < 0:
+            s -= bi
+            b.append(-bi)
+        else:
+            b.append(bi)
+    if b:
+        b.sort(reverse=True)
+        keep = [x for x in b[:MAX_DIMS] if x * (1 << DROP_BITS) >= b[0]]
+        s -= sum(b[len(keep):], Fraction(0))  # dropped weight: a smaller set inside the exact one
+        b = keep
+    if not b:
+        return Fraction(1) if (s > 0 if strict else s >= 0) else Fraction(0)
+    ints, _ = _scaled(b + [s])
+    return _cdf(ints[:-1], ints[-1])
+
+
+def round_down(q: Fraction) -> float:
+    """The largest float at most ``q`` (``q`` in [0, 1])."""
+    if q <= 0:
+        return 0.0
+    if q >= 1:
+        return 1.0
+    f = q.numerator / q.denominator  # correctly rounded
+    if Fraction(f) > q:
+        f = math.nextafter(f, 0.0)
+    return f
+
+
+def share_below(a, c, lower, upper, strict: bool = False) -> float:
+    """:func:`share_below_exact`, rounded down to a float."""
+    return round_down(share_below_exact(a, c, lower, upper, strict))
+
+
+def shares_below(A, C, lower, upper, strict=False) -> np.ndarray:
+    """:func:`share_below` for each row of a batch: ``A`` (n, d), ``C`` (n,) or (n, k) constants summed
+    exactly, ``lower``/``upper`` (n, d); ``strict`` a bool or (n,) mask."""
+    n = A.shape[0]
+    C = np.asarray(C, dtype=np.float64).reshape(n, -1)
+    strict = np.broadcast_to(np.asarray(strict, dtype=bool), (n,))
+    return np.array([share_below(A[i], C[i], lower[i], upper[i], bool(strict[i])) for i in range(n)])
+
+
+# ---- the same bound in float64, for batches: rigorous error terms instead of exact arithmetic ----
+
+FLOAT_DROP = 1e-3  # the float path drops coefficients below this share of the largest (a lower bound)
+FLOAT_DIMS = 10  # and keeps at most this many (2^10 vertices)
+
+
+def _subsets(k: int) -> tuple:
+    """The 2^k subsets of k coefficients as a 0/1 matrix (2^k, k), and their signs (-1)^|S|."""
+    idx = np.arange(1 << k)
+    S = ((idx[:, None] >> np.arange(k)) & 1).astype(np.float64)
+    return S, np.where(S.sum(axis=1) % 2 == 0, 1.0, -1.0)
+
+
+def _cdf_bounds(beta, s, k: int):
+    """Per row, ``(F, E)`` with ``|F - P(sum beta t <= s)| <= E`` for positive ``beta`` (n, k) of
+    largest entry in [1, 2) and exact ``s`` (n,), the float64 vertex sum with its error bound."""
+    S, sign = _subsets(k)
+    BS = beta @ S.T  # (n, 2^k); each entry a sum of at most k positive terms: relative gamma(k)
+    base = s[:, None] - BS
+    delta = gamma(k + 1) * (np.abs(s)[:, None] + BS)  # >= |base - exact base|
+    pos = np.maximum(base, 0.0)
+    term = pos ** k  # relative gamma(k) of pos^k (k - 1 products, or pow's own < 1 ulp)
+    total = term @ sign
+    D = math.factorial(k) * np.prod(beta, axis=1)  # relative gamma(k + 1)
+    F = total / D
+    err = (k * delta * (pos + delta) ** (k - 1)).sum(axis=1)  # from the error of each base
+    err += (gamma(k) + gamma(1 << k) * (1 + gamma(k))) * term.sum(axis=1)  # the powers and the sum
+    # D is off by a relative gamma(k) (k - 1 products and k!), F by one more rounding
+    E = (err / D * (1 + gamma(k + 2)) + np.abs(F) * gamma(k + 2)) * (1 + gamma(4)) * SLACK
+    return F, E
+
+
+def fast_shares_below(A, C, lower, upper) -> np.ndarray:
+    """Per row of a batch, a sound lower bound (float) of the share of the box ``[lower[i], upper[i]]``
+    where ``A[i] · x + C[i] <= 0`` (or ``< 0``: the same share unless no coefficient is left, when
+    the constant must be proved negative). Float64 with rigorous error terms, so it may be looser
+    than :func:`share_below` (it drops more coefficients and subtracts its own error): it is meant
+    for whole batches of boxes. Rows with infinite or NaN values get 0."""
+    A = np.asarray(A, dtype=np.float64)
+    n, d = A.shape
+    C = np.asarray(C, dtype=np.float64).reshape(n)
+    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        w = upper - lower
+        b = A * w
+        ok = np.isfinite(b).all(axis=1) & np.isfinite(C) & np.isfinite(lower).all(axis=1)
+        b = np.where(ok[:, None], b, 0.0)
+        al = np.where(ok[:, None], A * lower, 0.0)
+        Cz = np.where(ok, C, 0.0)
+        # s = -(C + A · l), rounded down with its error; the error of each b_i (w's rounding and the
+        # product's, plus underflow) moves to s too: sum b t <= s - sum |db| implies the exact one
+        s = -(Cz + al.sum(axis=1))
+        s_err = gamma(d + 1) * (np.abs(Cz) + np.abs(al).sum(axis=1)) + (d + 2) * ETA
+        b_err = (3 * U * np.abs(b) + 2 * ETA).sum(axis=1)
+        # t_i -> 1 - t_i where b_i < 0: s grows by |b_i|
+        neg = np.where(b < 0, -b, 0.0).sum(axis=1)
+        beta = np.abs(b)
+        s = s + neg
+        s_err = s_err + gamma(d + 2) * (np.abs(s) + neg) + b_err
+        # keep the largest coefficients; the dropped ones' weight moves to s
+        order = np.argsort(-beta, axis=1)
+        beta = np.take_along_axis(beta, order, axis=1)
+        top = beta[:, :1]
+        keep = (beta > 0) & (beta >= FLOAT_DROP * top) & (np.arange(d) < FLOAT_DIMS)
+        dropped = np.where(keep, 0.0, beta).sum(axis=1)
+        s = s - dropped
+        s_err = s_err + gamma(d + 2) * (np.abs(s) + dropped)
+        s_low = s - s_err  # exact sum b t <= s_low (with the kept b) implies f(x) <= 0
+        s_low = np.nextafter(s_low, -np.inf)
+    out = np.zeros(n)
+    k_of = keep.sum(axis=1)
+    none = ok & (k_of == 0)
+    out[none] = np.where(s_low[none] > 0, 1.0, 0.0)
+    for k in np.unique(k_of[ok & (k_of > 0)]):
+        rows = np.nonzero(ok & (k_of == k))[0]
+        bk = beta[rows, :k]
+        scale = np.exp2(-np.floor(np.log2(bk[:, 0])))  # a power of two: exact, largest entry in [1, 2)
+        bk = bk * scale[:, None]
+        sk = s_low[rows] * scale
+        sk = np.where(sk < 2.0**-1000, np.minimum(sk, 0.0), sk)  # scaled down past the normals: no credit
+        total_hi = np.nextafter(bk.sum(axis=1) * (1 + gamma(k)), np.inf)
+        # past the middle, the complement: P(sum b t <= s) = 1 - P(sum b t' < T - s)
+        flip = 2 * sk > total_hi
+        arg = np.where(flip, np.nextafter(total_hi - sk, np.inf), sk)
+        F, E = _cdf_bounds(bk, arg, int(k))
+        low = np.where(flip, 1.0 - (F + E), F - E)
+        low = np.where(sk <= 0, 0.0, low)
+        low = np.where(sk >= total_hi, 1.0, low)
+        out[rows] = np.clip(np.nextafter(low, -np.inf), 0.0, 1.0)
+    return np.where(np.isfinite(out), out, 0.0)

@@ -1,0 +1,80 @@
+"""The share of a box below a hyperplane (nnverify.spec.halfspace): hand-computed cases, exact
+rationals, ill-conditioned and degenerate inputs, and the float path never above the exact one."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from nnverify.spec.halfspace import fast_shares_below, share_below, share_below_exact
+
+UNIT2 = ([0.0, 0.0], [1.0, 1.0])
+
+
+@pytest.mark.parametrize("a, c, box, want", [
+    ([1.0, 1.0], -1.0, UNIT2, Fraction(1, 2)),  # a triangle
+    ([1.0, -1.0], 0.0, UNIT2, Fraction(1, 2)),  # x <= y
+    ([1.0, 1.0], -1.5, UNIT2, Fraction(7, 8)),  # all but a corner triangle of area 1/8
+    ([1.0, 1.0, 1.0], -1.0, ([0.0] * 3, [1.0] * 3), Fraction(1, 6)),  # a corner simplex
+    ([1.0, 1.0, 1.0], -2.0, ([0.0] * 3, [1.0] * 3), Fraction(5, 6)),
+    ([2.0, 1.0], -1.0, ([0.0, 0.0], [1.0, 2.0]), Fraction(1, 8)),  # 2x + y <= 1 on [0,1]x[0,2]: area 1/4 of 2
+    ([1.0, 5.0], -1.125, ([0.0, 0.125], [1.0, 0.125]), Fraction(1, 2)),  # a degenerate input enters the constant
+    ([3.0], -7.0, ([2.0], [4.0]), Fraction(1, 6)),  # 3x <= 7 on [2, 4]: x <= 7/3
+    ([1.0, 1.0], 5.0, UNIT2, Fraction(0)),
+    ([1.0, 1.0], -5.0, UNIT2, Fraction(1)),
+])
+def test_hand_computed_shares(a, c, box, want):
+    assert share_below_exact(a, c, *box) == want
+    assert share_below(a, c, *box) <= float(want) and share_below(a, c, *box) == pytest.approx(float(want), abs=1e-15)
+    fast = fast_shares_below(np.array([a]), np.array([c]), np.array([box[0]]), np.array([box[1]]))[0]
+    assert fast <= float(want) and fast == pytest.approx(float(want), abs=1e-9)
+
+
+def test_an_ill_conditioned_coefficient_is_exact_not_cancelled():
+    """t1 + 1e-8 t2 <= 1/2 has share exactly 1/2 - 1e-8/2: the naive vertex formula cancels here."""
+    eps = 1e-8
+    assert share_below_exact([1.0, eps], -0.5, *UNIT2) == Fraction(1, 2) - Fraction(eps) / 2
+    tiny = share_below_exact([1.0, 1e-20], -0.5, *UNIT2)  # dropped: a lower bound, and barely below
+    assert Fraction(1, 2) - Fraction(1e-20) <= tiny <= Fraction(1, 2) - Fraction(1e-20) / 2
+
+
+def test_constants_decide_when_no_coefficient_is_left():
+    zero = ([0.0, 0.0], UNIT2)
+    assert share_below_exact(zero[0], 0.0, *UNIT2) == 1 and share_below_exact(zero[0], 0.0, *UNIT2, strict=True) == 0
+    assert share_below_exact(zero[0], [-1.0, 1.0], *UNIT2, strict=True) == 0  # constants are summed exactly
+    assert share_below_exact(zero[0], [-1.0, 1.0 + 2**-52], *UNIT2) == 0  # 2^-52 > 0
+    assert share_below_exact(zero[0], [1.0, -1.0 - 2**-52], *UNIT2, strict=True) == 1
+    fast = fast_shares_below(np.zeros((3, 2)), np.array([-1.0, 0.0, 1.0]), np.zeros((3, 2)), np.ones((3, 2)))
+    assert list(fast) == [1.0, 0.0, 0.0]  # 0 <= 0 is not proved in floats: a lower bound
+
+
+def test_exact_share_matches_monte_carlo_and_the_float_path_stays_below():
+    rng = np.random.default_rng(7)
+    for d in (1, 2, 3, 5, 8):
+        n = 40
+        A = rng.normal(size=(n, d)) * np.exp(rng.normal(size=(n, d)))
+        lo = rng.normal(size=(n, d))
+        hi = lo + rng.random((n, d)) * 2
+        C = -(A * (lo + hi) / 2).sum(axis=1) + rng.normal(size=n) * np.abs(A * (hi - lo)).sum(axis=1) * 0.3
+        fast = fast_shares_below(A, C, lo, hi)
+        for i in range(n):
+            exact = share_below_exact(A[i], C[i], lo[i], hi[i])
+            assert fast[i] <= exact, (d, i)
+            assert float(exact) - fast[i] < 2e-3
+            if i < 5:
+                x = lo[i] + rng.random((20000, d)) * (hi[i] - lo[i])
+                mc = np.mean(x @ A[i] + C[i] <= 0)
+                assert abs(mc - float(exact)) <= 5 * np.sqrt(0.25 / 20000) + 1e-12
+
+
+def test_rounding_of_the_constant_is_charged():
+    """c + a · l is not computed exactly in floats: a box whose hyperplane sits within rounding of a
+    face must not be credited with the side the rounding favours."""
+    a = np.array([[1.0, 1e-17]])
+    lo = np.array([[0.1, 0.0]])
+    hi = np.array([[0.3, 1.0]])
+    c = np.array([-0.1])  # f = x - 0.1 + 1e-17 y: f <= 0 only on a set of share 0 (x = 0.1 exactly)
+    assert fast_shares_below(a, c, lo, hi)[0] == 0.0
+    assert share_below_exact(a[0], c[0], lo[0], hi[0]) == 0
