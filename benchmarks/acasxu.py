@@ -6,9 +6,11 @@
     python benchmarks/acasxu.py --measure --timeout 60 --only prop_2 --method interval,linear,crown
                                                        # violation-rate gaps vs Monte Carlo, per method
 
-Prints one line per instance and a summary: solved / correct / wrong / unknown and the total time. With
---measure it runs the violation-rate mode instead and says whether [lower, upper] brackets the Monte
-Carlo fraction of mc_violation_fraction.csv (within its 95% half-width).
+Prints one line per instance, with its VNN-COMP answer (sat, unsat, timeout or unknown, as
+nnverify.report.vnncomp.answer gives it), and a summary: solved / correct / wrong / unknown (a timeout
+counts as unknown) and the total time. With --measure it runs the violation-rate mode instead and says
+whether [lower, upper] brackets the Monte Carlo fraction of mc_violation_fraction.csv (within its 95%
+half-width).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import nnverify  # noqa: E402
+from nnverify.report import vnncomp  # noqa: E402
 from nnverify.search.parallel import default_jobs  # noqa: E402
 from nnverify.spec.vnnlib import read_vnnlib  # noqa: E402
 
@@ -60,13 +63,8 @@ def run_method(args, rows, folder, mc, method):
         results = [nnverify.verify(net, p, opts) for p in props]
         seconds = time.perf_counter() - t0
         total += seconds
-        if any(x.status.value == "violated" for x in results):
-            answer = "sat"
-        elif all(x.status.value == "verified" for x in results):
-            answer = "unsat"
-        else:
-            answer = "unknown"
-        verdict = "unknown" if answer == "unknown" else ("correct" if answer == r["expected"] else "wrong")
+        answer = vnncomp.answer(results)
+        verdict = "unknown" if answer not in ("sat", "unsat") else ("correct" if answer == r["expected"] else "wrong")
         tally[verdict] += 1
         rate = results[0].violation_rate
         name = f"{r['network'].replace('ACASXU_run2a_', '').replace('_batch_2000', '')} {r['property']}"

@@ -64,6 +64,81 @@ def test_json_report(files):
     assert set(b["violation_rate"]) >= {"lower", "upper", "estimate", "ci95"}
 
 
+def test_check_reads_each_file_once_and_labels_the_report_with_the_paths(files, monkeypatch):
+    import nnverify.cli.main as cli_main
+    import nnverify.spec.yaml_file as yaml_file
+    from nnverify.model import onnx_loader
+
+    tmp, model, props = files
+    calls, given = [], []
+    real_yaml, real_onnx, real_check = yaml_file.load_yaml, onnx_loader.load_onnx, cli_main.check_file
+
+    def count(name, real):
+        def spy(*a, **k):
+            calls.append(name)
+            return real(*a, **k)
+        return spy
+
+    def check_file(net, properties, opts, **kw):
+        given.append((type(net).__name__, type(properties).__name__, kw["model_name"], kw["properties_name"]))
+        return real_check(net, properties, opts, **kw)
+
+    monkeypatch.setattr(yaml_file, "load_yaml", count("yaml", real_yaml))
+    monkeypatch.setattr(onnx_loader, "load_onnx", count("onnx", real_onnx))
+    monkeypatch.setattr(cli_main, "check_file", check_file)
+    out = tmp / "report.json"
+    r = run("check", model, props, "--decide", "--json", out, "-q")
+    assert r.exit_code == 1, r.output
+    assert sorted(calls) == ["onnx", "yaml"]  # each file read once
+    assert given == [("Network", "tuple", model, props)]
+    rep = json.loads(out.read_text())
+    assert rep["model"] == model and rep["properties_file"] == props
+
+
+def test_check_file_labels(files):
+    import nnverify
+
+    _, model, props = files
+    net = nnverify.load_model(model)
+    loaded = nnverify.load_properties(props, net)
+    opts = nnverify.VerifyOptions(decide=True)
+    report = nnverify.check_file(net, loaded, opts, model_name="policy", properties_name="props")
+    assert (report.model, report.properties_file) == ("policy", "props")
+    assert [r.name for r in report.results] == ["holds", "fails_on_half"] and report.exit_code == 1
+    report = nnverify.check_file(model, props, opts)  # paths: read here, and named by their paths
+    assert (report.model, report.properties_file) == (model, props) and report.exit_code == 1
+    report = nnverify.check_file(net, loaded[:1], opts)
+    assert (report.model, report.properties_file) == ("Network", "tuple") and report.exit_code == 0
+
+
+def _results(*pairs):
+    from types import SimpleNamespace
+
+    from nnverify import Status, StopReason
+
+    return tuple(SimpleNamespace(status=Status(s), stop_reason=StopReason(w)) for s, w in pairs)
+
+
+@pytest.mark.parametrize("pairs,interrupted,answer,code", [
+    ((("verified", "decided"), ("verified", "decided")), False, "unsat", 0),
+    ((("verified", "decided"), ("violated", "decided")), False, "sat", 1),
+    ((("unknown", "timeout"), ("violated", "decided")), False, "sat", 1),
+    ((("verified", "decided"), ("unknown", "timeout")), False, "timeout", 3),
+    ((("verified", "decided"), ("unknown", "max_boxes")), False, "unknown", 3),
+    ((("verified", "decided"),), True, "unknown", 3),  # interrupted: the later properties were not checked
+    ((), False, "unknown", 0),
+])
+def test_the_vnncomp_answer_and_the_exit_code(pairs, interrupted, answer, code):
+    from nnverify import Report, VerifyOptions
+    from nnverify.report import vnncomp
+
+    results = _results(*pairs)
+    report = Report("m", "p", VerifyOptions(), results, interrupted)
+    assert vnncomp.answer(results, interrupted) == answer and report.exit_code == code
+    if answer != "sat":
+        assert vnncomp.result_text(report) == answer + "\n"
+
+
 def test_all_verified_exits_0_and_unknown_exits_3():
     r = run("check", DATA / "test_small.onnx", DATA / "test_small.vnnlib")
     assert r.exit_code == 0, r.output

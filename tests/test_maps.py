@@ -61,8 +61,14 @@ def test_map_rejects_bad_slices():
         violation_map(net, prop, fixed={2: 3.0})
     with pytest.raises(PropertyError, match="two different inputs"):
         violation_map(net, prop, dims=(1, 1))
-    with pytest.raises(PropertyError, match="out of range"):
+    with pytest.raises(PropertyError, match=r"input index 5 is out of range: the model has 3 inputs \(0\.\.2\)"):
         violation_map(net, prop, dims=(0, 5))
+    with pytest.raises(PropertyError, match=r"fixed input 3 is out of range: the model has 3 inputs \(0\.\.2\)"):
+        violation_map(net, prop, fixed={3: 0.0})
+    with pytest.raises(PropertyError, match="input index 'x' must be a whole number"):
+        violation_map(net, prop, dims=("x", 1))
+    with pytest.raises(PropertyError, match="a map needs two inputs, got 3"):
+        violation_map(net, prop, dims=(0, 1, 2))
 
 
 def test_map_command_writes_an_image(tmp_path):
@@ -78,9 +84,32 @@ def test_map_command_writes_an_image(tmp_path):
     assert out.stat().st_size > 1000 and "half over a x b: violated" in r.output
     r = CliRunner().invoke(main, ["map", str(model), str(props), "--x", "c", "--y", "1", "-o", str(out)])
     assert r.exit_code == 2 and "neither an input index nor an input name" in r.output
+    r = CliRunner().invoke(main, ["map", str(model), str(props), "--x", "0", "--y", "2", "-o", str(out)])
+    assert r.exit_code == 2 and "error: --y 2 is out of range: the model has 2 inputs (0..1)" in r.output
+    r = CliRunner().invoke(main, ["map", str(model), str(props), "--x", "0", "--y", "1", "--fix", "5=0",
+                                  "-o", str(out)])
+    assert r.exit_code == 2 and "error: --fix 5 is out of range: the model has 2 inputs (0..1)" in r.output
     r = CliRunner().invoke(main, ["map", str(model), str(props), "--property", "nope", "--x", "0", "--y", "1",
                                   "-o", str(out)])
     assert r.exit_code == 2 and "no property named 'nope'" in r.output
+
+
+def test_map_command_reads_the_property_file_once(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import nnverify.spec.yaml_file as yaml_file
+
+    W = np.eye(2, dtype=np.float32)
+    model = onnx_model(tmp_path / "id.onnx", [helper.make_node("MatMul", ["x", "W"], ["y"])], {"W": W}, [1, 2])
+    props = tmp_path / "p.yaml"
+    props.write_text("input_names: [a, b]\nproperties:\n  - name: half\n    inputs: [[0, 1], [0, 1]]\n"
+                     "    output: {greater: {output: 0, than: 1}}\n")
+    reads, real = [], yaml_file.load_yaml
+    monkeypatch.setattr(yaml_file, "load_yaml", lambda path: reads.append(path) or real(path))
+    out = tmp_path / "map.svg"
+    r = CliRunner().invoke(main, ["map", str(model), str(props), "--x", "b", "--y", "a", "-o", str(out),
+                                  "--timeout", "5"])
+    assert r.exit_code == 0, r.output
+    assert "half over b x a" in r.output and len(reads) == 1
 
 
 def test_map_on_the_bundled_tiny_policy():

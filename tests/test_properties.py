@@ -6,8 +6,10 @@ from conftest import ACASXU, DATA
 
 from nnverify.errors import PropertyError
 from nnverify.spec import All, Any, Argmax, Box, Greater, InRange, Linear, NotArgmax, Property
+from nnverify.spec.indices import check_index
 from nnverify.spec.vnnlib import read_vnnlib
-from nnverify.spec.yaml_file import read_yaml
+from nnverify.spec.volume import union, volumes
+from nnverify.spec.yaml_file import CONDITION_KEYS, CONDITIONS, read_yaml
 
 
 def holds(cond, y):
@@ -42,12 +44,59 @@ def test_bad_output_index():
         Greater(5, 0).unsafe(3)
 
 
+@pytest.mark.parametrize("i,size,what,label,message", [
+    (5, 3, "output", None, "output index 5 is out of range: the model has 3 outputs (0..2)"),
+    (-1, 4, "input", None, "input index -1 is out of range: the model has 4 inputs (0..3)"),
+    (True, 3, "output", None, "output index True must be a whole number: the model has 3 outputs (0..2)"),
+    (1.0, 3, "input", "fixed input", "fixed input 1.0 must be a whole number: the model has 3 inputs (0..2)"),
+    (7, 2, "input", "--x", "--x 7 is out of range: the model has 2 inputs (0..1)"),
+    (10**500, 2, "output", None, "output index 1000000000000000000000000000000000000000... is out of range"),
+])
+def test_check_index_names_the_index_and_the_range(i, size, what, label, message):
+    with pytest.raises(PropertyError) as e:
+        check_index(i, size, what, label)
+    assert str(e.value).startswith(message)
+
+
+def test_check_index_gives_an_int():
+    assert check_index(np.int64(2), 3) == 2 and type(check_index(np.int64(2), 3)) is int
+    with pytest.raises(PropertyError, match="output index True must be a whole number"):
+        Argmax(True).unsafe(3)  # a bool is not an index, though Python counts it as an int
+
+
 def test_box_validation():
     with pytest.raises(PropertyError, match="lower bound 2.0 is above upper bound 1.0"):
         Box([0.0, 2.0], [1.0, 1.0])
     with pytest.raises(PropertyError, match="finite"):
         Box([np.nan], [1.0])
     assert Box([0.0, 1.0, 0.0], [2.0, 1.0, 3.0]).volume == 6.0  # the zero-width side is left out
+    assert Box([2.0, 5.0], [2.0, 5.0]).volume == 1.0  # a point
+
+
+def test_box_volume_neither_overflows_nor_underflows_on_the_way(rng):
+    wide_then_narrow = Box(np.zeros(240), np.r_[np.full(120, 1024.0), np.full(120, 2.0**-10)])
+    with np.errstate(over="ignore"):
+        assert np.prod(wide_then_narrow.upper - wide_then_narrow.lower) == np.inf  # a plain product overflows
+    assert wide_then_narrow.volume == 1.0  # the powers of two are exact
+    assert Box(np.zeros(300), np.full(300, 0.02)).volume == 0.0  # 1e-510: below every float
+    assert Box(np.zeros(120), np.full(120, 1000.0)).volume == np.inf  # 1e360: above every float
+    assert Box([-1e308, 0.0], [1e308, 1e-300]).volume == pytest.approx(2e8)  # a side of 2e308, taken in halves
+    lo = rng.uniform(-1, 0, size=(50, 6))
+    hi = lo + rng.uniform(0, 2, size=(50, 6))
+    assert np.allclose(volumes(lo, hi), np.prod(hi - lo, axis=1), rtol=1e-14, atol=0)
+
+
+def test_union_refuses_boxes_that_fix_different_inputs():
+    los, his = np.array([[0.0, 0.0], [0.0, 1.0]]), np.array([[1.0, 1.0], [1.0, 1.0]])
+    with pytest.raises(PropertyError, match=r"property 'p': its input boxes fix different inputs \(\[1\]"):
+        union(los, his, "property 'p'")
+    lo, hi = union(np.array([[0.0, 0.0], [0.5, 0.0]]), np.array([[1.0, 1.0], [2.0, 1.0]]))
+    assert volumes(lo, hi).sum() == 2.0  # the overlap [0.5, 1] x [0, 1] is counted once
+
+
+def test_the_yaml_condition_kinds_are_a_table():
+    assert CONDITION_KEYS == ("greater", "argmax", "not_argmax", "range", "linear", "all", "any")
+    assert tuple(CONDITIONS) == CONDITION_KEYS
 
 
 YAML = """

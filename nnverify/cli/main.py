@@ -1,23 +1,30 @@
-"""``nnverify check MODEL PROPS``, ``nnverify map MODEL PROPS`` and ``nnverify info MODEL``.
+"""The ``nnverify`` command line (``python -m nnverify`` is the same), three commands:
+
+* ``nnverify check MODEL PROPS``: verify every property of a ``.yaml``/``.yml``/``.vnnlib`` file on an
+  ONNX model (:func:`nnverify.check_file`) and print a table of statuses and violation rates, with
+  ``--json`` a report and with ``--vnncomp-result`` the VNN-COMP answer;
+* ``nnverify map MODEL PROPS --x I --y J -o IMAGE``: draw where one property is proved safe, proved
+  violated or unknown over two inputs, the others fixed (:func:`nnverify.violation_map`);
+* ``nnverify info MODEL``: print a model's layers, shapes and parameter count.
 
 Each command parses its arguments, calls one library function and formats what it returns. Whatever
 goes wrong ends in one line on stderr and an exit code, the same for every command:
 
-* ``0`` every property verified (``map``, ``info``: done);
-* ``1`` some property violated: a confirmed counterexample, and nothing else;
-* ``3`` none violated but some unknown (a budget ran out, or the run was interrupted after results);
+* ``0`` done: every property verified (``check``), the map drawn (``map``), the model described (``info``);
+* ``1`` (``check``) some property violated: a confirmed counterexample, and nothing else;
+* ``3`` (``check``) none violated but some unknown (a budget ran out, or the run was interrupted after
+  results);
 * ``2`` bad input or usage: ``error: ...`` (an ``NNVerifyError`` the library raised, or a click usage
   error);
 * ``4`` an internal error, a bug: ``internal error: <type>: <message> (please report; --debug shows the
   traceback)``; ``nnverify --debug COMMAND ...`` prints the traceback;
-* ``130`` interrupted (Ctrl-C or SIGTERM) before any result: ``interrupted``. Once results exist, an
-  interrupt stops the property in hand, its sound partial result is printed, and the code is 1 or 3;
+* ``130`` interrupted (Ctrl-C or SIGTERM) before any result: ``interrupted``. Once ``check`` has results,
+  an interrupt stops the property in hand, its sound partial result is printed, and the code is 1 or 3;
 * ``141`` stdout was closed early (a broken pipe, as in ``nnverify check ... | head -1``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -34,10 +41,13 @@ import nnverify
 from nnverify.bounds import METHODS
 from nnverify.errors import NNVerifyError, OptionsError, PropertyError
 from nnverify.model.network import describe
+from nnverify.report.result import Status, StopReason
 from nnverify.report.run import check_file
 from nnverify.report.vnncomp import result_text
 from nnverify.search.engine import VerifyOptions
 from nnverify.search.split import SPLITS
+from nnverify.spec.indices import check_index
+from nnverify.spec.yaml_file import load_property_file
 
 COLUMNS = ("property", "status", "violation rate [lower, upper]", "estimate", "boxes", "seconds")
 BAD_INPUT, INTERNAL, INTERRUPTED, BROKEN_PIPE = 2, 4, 130, 141
@@ -273,7 +283,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
                          max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
                          complete=complete, seed=seed, jobs=_jobs(jobs, quiet)).validated()
     net = nnverify.load_model(model)
-    properties = nnverify.load_properties(props, net)
+    properties = nnverify.load_properties(props, net)  # loaded once: check_file takes them as they are
     progress = _Progress(not quiet)
     table = _Table([p.name for p in properties])
     if not quiet:
@@ -285,12 +295,12 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
             click.echo(table.line(_row(result)))
 
     try:
-        report = check_file(net, properties, opts, on_result=on_result, progress=progress.for_property)
+        report = check_file(net, properties, opts, on_result=on_result, progress=progress.for_property,
+                            model_name=str(model), properties_name=str(props))
     except PropertyError as e:  # found by the search (boxes that fix different inputs ...): name the file
         raise PropertyError(f"{props}: {e}") from None
     finally:
         progress.clear()
-    report = dataclasses.replace(report, model=str(model), properties_file=str(props))
     if not quiet:
         _summary(report)
     outputs = []
@@ -307,6 +317,11 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     sys.exit(report.exit_code)
 
 
+_WHY = {StopReason.PRECISION: "--precision reached", StopReason.TIMEOUT: "--timeout reached",
+        StopReason.MAX_BOXES: "--max-boxes reached", StopReason.MAX_DEPTH: "--max-depth reached",
+        StopReason.INTERRUPTED: "interrupted", StopReason.DECIDED: "--decide: status known"}
+
+
 def _summary(report):
     for r in report.results:
         cex = r.counterexample
@@ -314,22 +329,21 @@ def _summary(report):
             x = ", ".join(f"{v:.6g}" for v in cex.input)
             y = ", ".join(f"{v:.6g}" for v in cex.output)
             click.echo(f"counterexample for {r.name}: input [{x}] -> output [{y}]")
-    counts = {s: sum(r.status.value == s for r in report.results) for s in ("verified", "violated", "unknown")}
-    gaps = [r for r in report.results if r.status.value != "verified" and r.violation_rate.gap > 0]
-    line = (f"{len(report.results)} properties: {counts['verified']} verified, {counts['violated']} violated, "
-            f"{counts['unknown']} unknown")
+    counts = {s: sum(r.status == s for r in report.results) for s in Status}
+    gaps = [r for r in report.results if r.status != Status.VERIFIED and r.violation_rate.gap > 0]
+    line = (f"{len(report.results)} properties: {counts[Status.VERIFIED]} verified, "
+            f"{counts[Status.VIOLATED]} violated, {counts[Status.UNKNOWN]} unknown")
     if report.interrupted:
         line += " (interrupted: the last result is partial, later properties were not checked)"
     click.echo(line)
-    why = {"precision": "--precision reached", "timeout": "--timeout reached", "max_boxes": "--max-boxes reached",
-           "max_depth": "--max-depth reached", "interrupted": "interrupted", "decided": "--decide: status known"}
     for r in gaps:
         click.echo(f"note: {r.name}: the rate is bounded in [{r.violation_rate.lower:.4g}, "
-                   f"{r.violation_rate.upper:.4g}] ({why.get(r.stop_reason, r.stop_reason)}); "
+                   f"{r.violation_rate.upper:.4g}] ({_WHY.get(r.stop_reason, r.stop_reason.value)}); "
                    "its 'estimate' is statistical, from uniform samples of the undecided part")
 
 
 def _input_index(value: str, names: list, n: int, flag: str) -> int:
+    """The input ``value`` names (a name of the property file's ``input_names``, or an index)."""
     if value in names:
         return names.index(value)
     try:
@@ -337,9 +351,10 @@ def _input_index(value: str, names: list, n: int, flag: str) -> int:
     except ValueError:
         known = f"; the property file names {', '.join(names)}" if names else ""
         raise OptionsError(f"{flag} {value!r} is neither an input index nor an input name{known}") from None
-    if not 0 <= i < n:
-        raise OptionsError(f"{flag} {i} is out of range: the model has {n} inputs (0..{n - 1})")
-    return i
+    try:
+        return check_index(i, n, "input", label=flag)
+    except PropertyError as e:
+        raise OptionsError(str(e)) from None
 
 
 def _image_output(output) -> None:
@@ -374,12 +389,10 @@ def map_command(model, props, name, x, y, fix, method, timeout, precision, outpu
     """Draw where PROPS' property is proved safe, proved violated or unknown over two inputs of MODEL,
     the other inputs fixed."""
     from nnverify.report.maps import UNKNOWN, VIOLATED, plot_map, violation_map
-    from nnverify.spec.yaml_file import input_names
 
     _image_output(output)
     net = nnverify.load_model(model)
-    properties = nnverify.load_properties(props, net)
-    names = input_names(props)
+    properties, names = load_property_file(props, net)
     if name is None:
         prop = properties[0]
     else:

@@ -15,6 +15,7 @@ import numpy as np
 from nnverify.errors import PropertyError
 from nnverify.report.result import Result
 from nnverify.search.engine import VerifyOptions, verify
+from nnverify.spec.indices import check_index
 from nnverify.spec.property import Box, Property
 
 SAFE, VIOLATED, UNKNOWN = 0, 1, 2
@@ -59,27 +60,27 @@ class ViolationMap:
         return out
 
 
-def _slice(prop: Property, dims, fixed, box: int) -> np.ndarray:
-    if not 0 <= box < len(prop.domain):
+def _slice(prop: Property, dims, fixed, box: int):
+    """The two mapped inputs, checked, and the point that fixes the others."""
+    if not (isinstance(box, (int, np.integer)) and 0 <= box < len(prop.domain)):
         raise PropertyError(f"property {prop.name!r} has {len(prop.domain)} input boxes; box {box} does not exist")
     b = prop.domain[box]
-    i, j = dims
-    for d in dims:
-        if not (isinstance(d, (int, np.integer)) and 0 <= d < b.dim):
-            raise PropertyError(f"input index {d} is out of range: the model has {b.dim} inputs (0..{b.dim - 1})")
+    dims = tuple(dims)
+    if len(dims) != 2:
+        raise PropertyError(f"a map needs two inputs, got {len(dims)}")
+    i, j = dims = tuple(check_index(d, b.dim, "input") for d in dims)
     if i == j:
         raise PropertyError(f"a map needs two different inputs, got {i} twice")
     point = (b.lower + b.upper) / 2
     for k, v in dict(fixed or {}).items():
-        if not 0 <= k < b.dim:
-            raise PropertyError(f"fixed input {k} is out of range (0..{b.dim - 1})")
+        k = check_index(k, b.dim, "input", label="fixed input")
         if k in dims:
             raise PropertyError(f"input {k} is mapped, it cannot also be fixed")
         if not b.lower[k] <= v <= b.upper[k]:
             raise PropertyError(f"fixed input {k} = {v} lies outside the property's box "
                                 f"[{b.lower[k]:g}, {b.upper[k]:g}]")
         point[k] = v
-    return point
+    return dims, point
 
 
 def violation_map(net, prop: Property, dims=(0, 1), fixed=None, box: int = 0,
@@ -90,8 +91,7 @@ def violation_map(net, prop: Property, dims=(0, 1), fixed=None, box: int = 0,
     The slice is bisected until the undecided area is below ``precision`` (default 1e-3 of the slice)
     or the budget runs out; options as for :func:`nnverify.verify`.
     """
-    dims = tuple(int(d) if isinstance(d, (int, np.integer)) else d for d in dims)
-    point = _slice(prop, dims, fixed, box)
+    dims, point = _slice(prop, dims, fixed, box)
     b = prop.domain[box]
     flat = [d for d in dims if b.lower[d] == b.upper[d]]
     if flat:

@@ -25,6 +25,8 @@ from itertools import product
 import numpy as np
 
 from nnverify.errors import PropertyError
+from nnverify.spec.indices import check_index
+from nnverify.spec.volume import volumes
 
 MAX_ALTERNATIVES = 100_000  #: alternatives of a property's unsafe set, however it is written (YAML, VNN-LIB)
 
@@ -61,9 +63,9 @@ class Box:
 
     @property
     def volume(self) -> float:
-        """Volume over the non-degenerate sides (1.0 for a point)."""
-        w = self.upper - self.lower
-        return float(np.prod(w[w > 0]))
+        """Volume over the non-degenerate sides (1.0 for a point), without overflow or underflow on
+        the way (:func:`nnverify.spec.volume.volumes`)."""
+        return float(volumes(self.lower[None], self.upper[None])[0])
 
     def to_list(self) -> list:
         return [[float(a), float(b)] for a, b in zip(self.lower, self.upper)]
@@ -130,12 +132,6 @@ def _unit(m, i):
     return e
 
 
-def _check_index(i, m, what="output"):
-    if not (isinstance(i, (int, np.integer)) and 0 <= i < m):
-        raise PropertyError(f"{what} index {i} is out of range: the model has {m} outputs (0..{m - 1})")
-    return int(i)
-
-
 # ---- output conditions (what must hold); each gives its unsafe set for a model with m outputs ----
 
 
@@ -147,7 +143,7 @@ class Greater:
     i: int
 
     def unsafe(self, m):
-        j, i = _check_index(self.j, m), _check_index(self.i, m)
+        j, i = check_index(self.j, m), check_index(self.i, m)
         return (_poly([_unit(m, j) - _unit(m, i)], [0.0], m),)
 
 
@@ -159,7 +155,7 @@ class Argmax:
     among: tuple = ()
 
     def unsafe(self, m):
-        j = _check_index(self.j, m)
+        j = check_index(self.j, m)
         group = _group(self.among, m, j)
         return tuple(_poly([_unit(m, j) - _unit(m, i)], [0.0], m) for i in group if i != j)
 
@@ -172,7 +168,7 @@ class NotArgmax:
     among: tuple = ()
 
     def unsafe(self, m):
-        i = _check_index(self.i, m)
+        i = check_index(self.i, m)
         group = _group(self.among, m, i)
         return (_poly([_unit(m, j) - _unit(m, i) for j in group if j != i], [0.0] * (len(group) - 1), m),)
 
@@ -187,7 +183,7 @@ class InRange:
     hi: float = None
 
     def unsafe(self, m):
-        k = _check_index(self.k, m)
+        k = check_index(self.k, m)
         if self.lo is None and self.hi is None:
             raise PropertyError(f"a range on output {k} needs a min, a max or both")
         out = []
@@ -246,7 +242,7 @@ class Any:
 
 
 def _group(among, m, member):
-    group = tuple(range(m)) if not among else tuple(_check_index(i, m) for i in among)
+    group = tuple(range(m)) if not among else tuple(check_index(i, m) for i in among)
     if member not in group:
         raise PropertyError(f"output {member} is not in the group {list(group)} it is compared within")
     if len(group) < 2:

@@ -2,8 +2,8 @@
 
 A violation rate is a ratio of volumes, and raw volumes do not fit a float: 300 inputs of width 0.02
 multiply to 1e-510, 120 inputs of width 1000 to 1e360, 35 inputs of width 1e-9 to a subnormal that
-has lost most of its digits. So a box's volume is never formed. Its **share** is, relative to the
-largest of the domain's (disjoint) boxes, over the inputs the domain does not fix::
+has lost most of its digits. So the search never forms a box's volume. Its **share** is, relative to
+the largest of the domain's (disjoint) boxes, over the inputs the domain does not fix::
 
     share(box) = prod_i (w_i / R_i),   w_i the box's side, R_i the largest box's side
 
@@ -11,14 +11,16 @@ multiplied with the exponents kept apart (``frexp``), so nothing underflows or o
 end (a share is at most 1); a share below the smallest normal float counts as 0 (below 2^-1022 of the
 largest box).
 A side that overflows (``1e308 - (-1e308)``) is taken in halves, which are exact there.
+:func:`volumes` (``Box.volume``) multiplies the sides themselves in the same way: only a volume that
+is itself beyond the floats overflows or underflows.
 
 Rounding: a ratio is three rounded operations (two differences, one quotient) and each product one
 more, so a computed share is within a relative ``gamma(4 d + 4)`` of the exact one. Shares are summed
 exactly (:class:`ExactSum`, Shewchuk's non-overlapping partials, as in ``math.fsum``), each batch's
 sum rounded once. :meth:`Domain.rates` turns the sums into sound lower and upper violation rates.
 
-The domain is the **union** of a property's boxes. Boxes that overlap are cut into disjoint pieces
-first (:func:`disjoint`), so no part of the domain is counted twice.
+The domain is the **union** of a property's boxes (:func:`union`). Boxes that overlap are cut into
+disjoint pieces first (:func:`disjoint`), so no part of the domain is counted twice.
 """
 
 from __future__ import annotations
@@ -58,6 +60,44 @@ def uniform(lower, upper, t):
     x = lower + t * w
     x = np.where(halved, x + t * w, x)  # in halves: lower + 2 t w would overflow
     return np.clip(x, lower, upper)
+
+
+def _product(factors, exponent) -> np.ndarray:
+    """``prod_k factors[:, k] * 2**exponent`` for each row of ``factors`` (n, k) of non-negative floats,
+    multiplied with the exponents kept apart (``frexp``): no step underflows or overflows, only the
+    result can (to a subnormal or 0 below the smallest float, to inf above the largest). Each step is
+    one rounding, as in a plain product."""
+    mant, expo = np.frexp(factors)
+    total_exp = expo.sum(axis=1) + exponent
+    m = np.ones(factors.shape[0])
+    for k in range(mant.shape[1]):  # each factor is in [0.5, 1): renormalise as we go
+        m, e = np.frexp(m * mant[:, k])
+        total_exp += e
+    with np.errstate(under="ignore", over="ignore"):
+        return np.ldexp(m, total_exp)
+
+
+def volumes(lower, upper) -> np.ndarray:
+    """The volume of each box ``[lower, upper]`` (n, d) over its non-degenerate sides (1.0 for a
+    point), as one float per box: ``inf`` only when the volume itself is above the largest float, a
+    subnormal or 0 only when it is below the smallest normal one (a plain product of 120 sides of
+    1000 and 120 of 0.001 overflows on the way to inf; this one gives about 1)."""
+    w, halved = sides(np.atleast_2d(lower), np.atleast_2d(upper))
+    positive = w > 0
+    return _product(np.where(positive, w, 1.0), (halved & positive).sum(axis=1))
+
+
+def union(los, his, name: str = "property"):
+    """The union of a property's boxes ``los``/``his`` (n, d) as disjoint boxes (:func:`disjoint`),
+    over the inputs that some box does not fix. Every box must fix the same inputs: a PropertyError
+    (named ``name``) lists those fixed in some boxes only."""
+    w, _ = sides(los, his)
+    dims = np.flatnonzero(np.any(w > 0, axis=0))
+    if np.any(w[:, dims] == 0):
+        fixed = sorted({int(i) for i in dims if np.any(w[:, i] == 0)})
+        raise PropertyError(f"{name}: its input boxes fix different inputs ({fixed} are fixed in some boxes "
+                            "only); give every box the same fixed inputs")
+    return disjoint(los, his, dims, name)
 
 
 class ExactSum:
@@ -160,15 +200,8 @@ class Domain:
         w, halved = sides(lower[:, self.dims], upper[:, self.dims])
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(self.ref > 0, w / self.ref, 0.0)
-        mant, expo = np.frexp(ratio)
         # a side or the reference taken in halves: a factor of 2 either way, exact in the exponent
-        total_exp = (expo + halved - self.ref_halved).sum(axis=1)
-        m = np.ones(n)
-        for k in range(mant.shape[1]):  # each factor is in [0.5, 1): renormalise as we go
-            m, e = np.frexp(m * mant[:, k])
-            total_exp += e
-        with np.errstate(under="ignore"):
-            share = np.ldexp(m, total_exp)
+        share = _product(ratio, halved.sum(axis=1) - self.ref_halved.sum())
         return np.where(share >= 2.0**-1022, share, 0.0)
 
     def rates(self, violated: float, safe: float, decided: bool = False):

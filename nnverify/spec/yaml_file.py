@@ -8,7 +8,10 @@
         inputs: {default: [-1, 1], g: [0, 0], x: [-1, -0.9]}
         output: {not_argmax: left}
 
-Errors name the file, the line, the property and the field, and suggest the nearest known key.
+Each kind of output condition is read by one small parser, found by its key in :data:`CONDITIONS`:
+a new kind is a parser and an entry there. Errors name the file, the line, the property and the
+field, and suggest the nearest known key; an index out of range names the valid range
+(:func:`nnverify.spec.indices.check_index`).
 Whatever a file says, the work of reading it is bounded: the file's size, the nesting of its
 conditions, what its YAML aliases expand to and the alternatives of its unsafe sets are capped
 (the constants below; docs/properties.md, "Limits").
@@ -23,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from nnverify.errors import PropertyError
+from nnverify.spec.indices import check_index
 from nnverify.spec.property import (
     MAX_ALTERNATIVES,
     All,
@@ -39,7 +43,6 @@ from nnverify.spec.yaml_reader import MAX_VALUES, load_yaml, show
 
 FILE_KEYS = ("input_names", "output_names", "properties")
 PROPERTY_KEYS = ("name", "description", "inputs", "boxes", "output")
-CONDITION_KEYS = ("greater", "argmax", "not_argmax", "range", "linear", "all", "any")
 
 MAX_DEPTH = 64  #: output conditions nested deeper than this (all/any in all/any ...) are refused
 MAX_CONDITIONS = 100_000  #: conditions in one property's output, counted after YAML aliases
@@ -103,9 +106,10 @@ class _Ctx:
                     f"; known names: {', '.join(names)}" if names else f"; no {what}_names are declared")
                 self.fail(f"unknown {what} name {show(ref)}{hint}")
             return names.index(ref)
-        if not 0 <= ref < size:
-            self.fail(f"{what} index {show(ref)} is out of range: the model has {size} {what}s (0..{size - 1})")
-        return ref
+        try:
+            return check_index(ref, size, what)
+        except PropertyError as e:
+            self.fail(str(e))
 
     def indices(self, refs, names, size, what):
         """Indices of a mapping's keys or a list's items, none given twice (by name and by index)."""
@@ -166,7 +170,8 @@ class _Ctx:
         return self.index(ref, self.out_names, self.n_out, "output")
 
     def condition(self, spec, depth=1):
-        """The condition and the number of alternatives of its unsafe set (computed before it is built)."""
+        """The condition and the number of alternatives of its unsafe set (computed before it is built),
+        read by the parser :data:`CONDITIONS` has for its kind."""
         self.conditions += 1
         if self.conditions > MAX_CONDITIONS:
             self.fail(f"its output condition expands to more than {MAX_CONDITIONS} conditions "
@@ -178,76 +183,14 @@ class _Ctx:
         self.keys(spec, CONDITION_KEYS, "the output condition")
         (kind, v), = spec.items()
         self.line = getattr(spec, "line", self.line)
-        if kind in ("all", "any"):
-            if not isinstance(v, list) or not v:
-                self.fail(f"'{kind}' needs a non-empty list of conditions, got {show(v)}")
-            if depth >= MAX_DEPTH:
-                self.fail(f"output conditions are nested more than {MAX_DEPTH} levels deep")
-            parts = [self.condition(c, depth + 1) for c in v]
-            counts = [n for _, n in parts]
-            n = sum(counts) if kind == "all" else math.prod(counts)
-            if n > MAX_ALTERNATIVES:
-                self.fail(f"the unsafe set of this '{kind}' has {n} alternatives (an 'all' has the sum of its "
-                          f"conditions', an 'any' the product), more than the {MAX_ALTERNATIVES} allowed")
-            conds = tuple(c for c, _ in parts)
-            return (All(conds) if kind == "all" else Any(conds)), n
-        cond = self.leaf(kind, v)
+        return CONDITIONS[kind](self, v, depth)
+
+    def counted(self, cond):
+        """A condition without sub-conditions and the number of alternatives of its unsafe set."""
         try:
             return cond, len(cond.unsafe(self.n_out))
         except PropertyError as e:
             self.fail(str(e))
-
-    def leaf(self, kind, v):
-        if kind in ("argmax", "not_argmax"):
-            among = ()
-            if isinstance(v, dict):
-                self.keys(v, ("output", "among"), f"'{kind}'")
-                if "output" not in v:
-                    self.fail(f"'{kind}' needs an 'output'")
-                refs = v.get("among", [])
-                if not isinstance(refs, list):
-                    self.fail(f"'among' must be a list of outputs, got {show(refs)}")
-                self.spend(len(refs))
-                among = tuple(i for i, _ in self.indices(refs, self.out_names, self.n_out, "output"))
-                v = v["output"]
-            cls = Argmax if kind == "argmax" else NotArgmax
-            return cls(self.out(v), among)
-        if kind == "greater":
-            if not isinstance(v, dict):
-                self.fail("'greater' needs {output: j, than: i}, meaning y_j > y_i")
-            self.keys(v, ("output", "than"), "'greater'")
-            if "output" not in v or "than" not in v:
-                self.fail("'greater' needs both 'output' and 'than'")
-            return Greater(self.out(v["output"]), self.out(v["than"]))
-        if kind == "range":
-            if not isinstance(v, dict):
-                self.fail("'range' needs {output: k, min: c, max: d}")
-            self.keys(v, ("output", "min", "max"), "'range'")
-            if "output" not in v or ("min" not in v and "max" not in v):
-                self.fail("'range' needs an 'output' and a 'min', a 'max' or both")
-            lo = self.number(v["min"], "min") if "min" in v else None
-            hi = self.number(v["max"], "max") if "max" in v else None
-            if lo is not None and hi is not None and lo > hi:
-                self.fail(f"range min {lo} is above max {hi}")
-            return InRange(self.out(v["output"]), lo, hi)
-        # linear
-        if not isinstance(v, dict):
-            self.fail("'linear' needs {coefficients: [...] or {output: c}, greater_than: b}")
-        self.keys(v, ("coefficients", "greater_than"), "'linear'")
-        coef = v.get("coefficients")
-        a = np.zeros(self.n_out)
-        if isinstance(coef, list):
-            if len(coef) != self.n_out:
-                self.fail(f"'linear' lists {len(coef)} coefficients but the model has {self.n_out} outputs")
-            self.spend(len(coef))
-            a = np.array([self.number(c, "coefficient") for c in coef])
-        elif isinstance(coef, dict) and coef:
-            self.spend(len(coef))
-            for i, k in self.indices(coef, self.out_names, self.n_out, "output"):
-                a[i] = self.number(coef[k], "coefficient")
-        else:
-            self.fail("'linear' needs 'coefficients', a list or a mapping from output to number")
-        return Linear(tuple(float(c) for c in a), self.number(v.get("greater_than", 0.0), "greater_than"))
 
     def text(self, spec, key, limit):
         v = spec[key]
@@ -289,6 +232,125 @@ class _Ctx:
             self.fail(str(e))
 
 
+# ---- output conditions: one parser per kind, ``(ctx, value, depth) -> (condition, alternatives)`` ----
+
+
+def _leaf(parse):
+    """The parser of a kind without sub-conditions from ``parse(ctx, value) -> condition``."""
+
+    def parser(ctx, v, depth):
+        return ctx.counted(parse(ctx, v))
+
+    return parser
+
+
+def _ranked(ctx, v, kind, cls):
+    """``argmax``/``not_argmax``: an output, or ``{output: j, among: [...]}``."""
+    among = ()
+    if isinstance(v, dict):
+        ctx.keys(v, ("output", "among"), f"'{kind}'")
+        if "output" not in v:
+            ctx.fail(f"'{kind}' needs an 'output'")
+        refs = v.get("among", [])
+        if not isinstance(refs, list):
+            ctx.fail(f"'among' must be a list of outputs, got {show(refs)}")
+        ctx.spend(len(refs))
+        among = tuple(i for i, _ in ctx.indices(refs, ctx.out_names, ctx.n_out, "output"))
+        v = v["output"]
+    return cls(ctx.out(v), among)
+
+
+def _argmax(ctx, v):
+    return _ranked(ctx, v, "argmax", Argmax)
+
+
+def _not_argmax(ctx, v):
+    return _ranked(ctx, v, "not_argmax", NotArgmax)
+
+
+def _greater(ctx, v):
+    """``{output: j, than: i}``: ``y_j > y_i``."""
+    if not isinstance(v, dict):
+        ctx.fail("'greater' needs {output: j, than: i}, meaning y_j > y_i")
+    ctx.keys(v, ("output", "than"), "'greater'")
+    if "output" not in v or "than" not in v:
+        ctx.fail("'greater' needs both 'output' and 'than'")
+    return Greater(ctx.out(v["output"]), ctx.out(v["than"]))
+
+
+def _range(ctx, v):
+    """``{output: k, min: c, max: d}``, either end optional."""
+    if not isinstance(v, dict):
+        ctx.fail("'range' needs {output: k, min: c, max: d}")
+    ctx.keys(v, ("output", "min", "max"), "'range'")
+    if "output" not in v or ("min" not in v and "max" not in v):
+        ctx.fail("'range' needs an 'output' and a 'min', a 'max' or both")
+    lo = ctx.number(v["min"], "min") if "min" in v else None
+    hi = ctx.number(v["max"], "max") if "max" in v else None
+    if lo is not None and hi is not None and lo > hi:
+        ctx.fail(f"range min {lo} is above max {hi}")
+    return InRange(ctx.out(v["output"]), lo, hi)
+
+
+def _linear(ctx, v):
+    """``{coefficients: [...] or {output: c}, greater_than: b}``: ``a · y > b``."""
+    if not isinstance(v, dict):
+        ctx.fail("'linear' needs {coefficients: [...] or {output: c}, greater_than: b}")
+    ctx.keys(v, ("coefficients", "greater_than"), "'linear'")
+    coef = v.get("coefficients")
+    a = np.zeros(ctx.n_out)
+    if isinstance(coef, list):
+        if len(coef) != ctx.n_out:
+            ctx.fail(f"'linear' lists {len(coef)} coefficients but the model has {ctx.n_out} outputs")
+        ctx.spend(len(coef))
+        a = np.array([ctx.number(c, "coefficient") for c in coef])
+    elif isinstance(coef, dict) and coef:
+        ctx.spend(len(coef))
+        for i, k in ctx.indices(coef, ctx.out_names, ctx.n_out, "output"):
+            a[i] = ctx.number(coef[k], "coefficient")
+    else:
+        ctx.fail("'linear' needs 'coefficients', a list or a mapping from output to number")
+    return Linear(tuple(float(c) for c in a), ctx.number(v.get("greater_than", 0.0), "greater_than"))
+
+
+def _combination(ctx, v, depth, kind):
+    """``all``/``any``: a non-empty list of conditions. The unsafe set of an ``all`` has the sum of
+    their alternatives, that of an ``any`` the product; it is counted before it is built."""
+    if not isinstance(v, list) or not v:
+        ctx.fail(f"'{kind}' needs a non-empty list of conditions, got {show(v)}")
+    if depth >= MAX_DEPTH:
+        ctx.fail(f"output conditions are nested more than {MAX_DEPTH} levels deep")
+    parts = [ctx.condition(c, depth + 1) for c in v]
+    counts = [n for _, n in parts]
+    n = sum(counts) if kind == "all" else math.prod(counts)
+    if n > MAX_ALTERNATIVES:
+        ctx.fail(f"the unsafe set of this '{kind}' has {n} alternatives (an 'all' has the sum of its "
+                 f"conditions', an 'any' the product), more than the {MAX_ALTERNATIVES} allowed")
+    conds = tuple(c for c, _ in parts)
+    return (All(conds) if kind == "all" else Any(conds)), n
+
+
+def _all(ctx, v, depth):
+    return _combination(ctx, v, depth, "all")
+
+
+def _any(ctx, v, depth):
+    return _combination(ctx, v, depth, "any")
+
+
+#: the output conditions by key, in the order messages list them; a new kind is a parser and an entry
+CONDITIONS = {
+    "greater": _leaf(_greater),
+    "argmax": _leaf(_argmax),
+    "not_argmax": _leaf(_not_argmax),
+    "range": _leaf(_range),
+    "linear": _leaf(_linear),
+    "all": _all,
+    "any": _any,
+}
+CONDITION_KEYS = tuple(CONDITIONS)
+
+
 def _first_duplicate(names):
     """The first name that appears twice (None if none): one pass, with a set."""
     seen = set()
@@ -324,6 +386,11 @@ def _file_keys(ctx, data, n_inputs, n_outputs):
 
 def read_yaml(path, n_inputs: int, n_outputs: int) -> tuple:
     """Read the properties of a YAML file for a model with the given input and output sizes."""
+    return _read_yaml(path, n_inputs, n_outputs)[0]
+
+
+def _read_yaml(path, n_inputs, n_outputs):
+    """The properties of a YAML file and the ``input_names`` it declares."""
     path = Path(path)
     ctx = _Ctx(path, n_inputs, n_outputs, [], [])
     props = _file_keys(ctx, load_yaml(path), n_inputs, n_outputs)
@@ -331,7 +398,7 @@ def read_yaml(path, n_inputs: int, n_outputs: int) -> tuple:
     dup = _first_duplicate(p.name for p in out)
     if dup is not None:
         raise PropertyError(f"{path}: two properties are named {dup!r}")
-    return out
+    return out, list(ctx.in_names)
 
 
 def input_names(path) -> list:
@@ -348,12 +415,19 @@ def input_names(path) -> list:
 
 def load_properties(path, net) -> tuple:
     """Properties from a ``.yaml``/``.yml`` or ``.vnnlib`` file, checked against ``net``'s sizes."""
+    return load_property_file(path, net)[0]
+
+
+def load_property_file(path, net):
+    """``(properties, input_names)`` of a ``.yaml``/``.yml`` or ``.vnnlib`` file, read once and checked
+    against ``net``'s sizes; ``input_names`` is what a YAML file declares ([] for none, or for VNN-LIB)."""
     from nnverify.spec.vnnlib import read_vnnlib
 
     path = Path(path)
     suffix = path.suffix.lower()
+    names = []
     if suffix in (".yaml", ".yml"):
-        props = read_yaml(path, net.n_inputs, net.n_outputs)
+        props, names = _read_yaml(path, net.n_inputs, net.n_outputs)
     elif suffix == ".vnnlib":
         props = read_vnnlib(path, net.n_inputs, net.n_outputs)
     else:
@@ -363,4 +437,4 @@ def load_properties(path, net) -> tuple:
             p.check_model(net)
         except PropertyError as e:
             raise PropertyError(f"{path}: {e}") from None
-    return props
+    return props, names
