@@ -1,13 +1,9 @@
 """The kinematic tissue-retraction environment of examples/retraction."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples" / "retraction"))
-from env import LIMITS, RetractionEnv, SceneConfig, scripted_action, tumour_exposure  # noqa: E402
+from examples.retraction.env import LIMITS, RetractionEnv, SceneConfig, scripted_action, tumour_exposure
 
 
 def test_shapes_and_observation_range():
@@ -26,7 +22,7 @@ def test_phase_switch_at_the_grasp_and_reward_ranges():
     switched = np.zeros(8, dtype=bool)
     for _ in range(env.cfg.max_steps):
         g_prev = env.g.copy()
-        obs, r, term, trunc, info = env.step(scripted_action(env))
+        _, r, term, trunc, info = env.step(scripted_action(env))
         grasped = info["grasped"]
         assert np.all(g_prev[grasped] == 0)
         switched |= grasped
@@ -41,7 +37,7 @@ def test_scripted_straight_line_controller_succeeds():
     env = RetractionEnv(32, seed=5)
     done = np.zeros(32, dtype=bool)
     for _ in range(env.cfg.max_steps):
-        _, _, term, trunc, info = env.step(scripted_action(env))
+        _, _, term, trunc, _ = env.step(scripted_action(env))
         assert not np.any(trunc & ~done)
         done |= term
         if done.all():

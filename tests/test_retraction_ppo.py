@@ -1,16 +1,15 @@
 """The PPO trainer and the Gymnasium wrapper of examples/retraction."""
 
-import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from examples.retraction.env import LIMITS, RetractionEnv, SceneConfig
+
 torch = pytest.importorskip("torch")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples" / "retraction"))
-from env import RetractionEnv, SceneConfig  # noqa: E402
-from ppo import Agent, Args, compute_gae, rollout, train  # noqa: E402
+from examples.retraction.ppo import Agent, Args, compute_gae, rollout, train  # noqa: E402
 
 
 def test_gae_matches_a_hand_computed_case():
@@ -69,13 +68,41 @@ def test_a_short_training_run_improves_the_return():
 def test_gymnasium_wrapper_passes_the_env_checker():
     gymnasium = pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env
-    from gym_env import RetractionGym
+
+    from examples.retraction.gym_env import RetractionGym
 
     env = RetractionGym()
     check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=3)
     again, _ = env.reset(seed=3)
     assert np.array_equal(obs, again) and env.observation_space.contains(obs)
-    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    obs, reward, _, _, info = env.step(env.action_space.sample())
     assert isinstance(reward, float) and -2 <= reward <= 0 and "collisions" in info
-    assert isinstance(gymnasium.spaces.MultiDiscrete([3, 3, 3]), type(env.action_space))
+    assert type(env.action_space) is gymnasium.spaces.MultiDiscrete
+    assert env.action_space.nvec.tolist() == [3, 3, 3]
+
+
+def test_the_command_line_is_generated_from_args():
+    pytest.importorskip("tyro")
+    from examples.retraction.train import parse_args
+
+    args, out = parse_args(["--seed", "3", "--epochs", "2", "--penalised", "T1L", "--out", "X"])
+    assert args == replace(Args(), seed=3, epochs=2, penalised=("T1L",)) and out == Path("X")
+    args, _ = parse_args(["--out", "X", "--penalised", "T1L,Θ2L", "--hidden", "32", "32", "--scene.max-steps", "80"])
+    assert args == replace(Args(), penalised=("T1L", "T2L"), hidden=(32, 32), scene=replace(SceneConfig(), max_steps=80))
+    assert parse_args(["--out", "X"])[0] == Args() and Args().penalised == LIMITS
+    assert parse_args(["--out", "X", "--penalised", "none"])[0].penalised == ()
+    with pytest.raises(SystemExit, match="unknown limit"):
+        parse_args(["--out", "X", "--penalised", "T9X"])
+
+
+def test_help_lists_every_field_of_args(capsys):
+    pytest.importorskip("tyro")
+    from examples.retraction.train import parse_args
+
+    with pytest.raises(SystemExit):
+        parse_args(["--help"])
+    text = capsys.readouterr().out
+    for f in fields(Args):
+        assert "--" + f.name.replace("_", "-") in text, f.name
+    assert "--out" in text and "discount factor" in text and "--scene.max-steps" in text

@@ -1,23 +1,21 @@
-"""The retraction study end to end (``reproduce.py --quick``), its property file, and the committed results."""
+"""The retraction study end to end (``reproduce --quick``), its property file, and the committed results."""
 
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "examples" / "retraction"))
-import properties as props_file  # noqa: E402
-from env import LIMITS, RetractionEnv, SceneConfig, observe  # noqa: E402
+import nnverify
+from examples.retraction import properties as props_file
+from examples.retraction.env import LIMITS, RetractionEnv, SceneConfig, observe
 
-import nnverify  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_properties_are_written_from_the_workspace(tmp_path):
     path = props_file.write(tmp_path / "p.yaml")
-    net = nnverify.Network((nnverify.network.Dense(np.zeros((9, 8)), np.arange(9.0)),))
+    net = nnverify.Network((nnverify.model.network.Dense(np.zeros((9, 8)), np.arange(9.0)),))
     props = nnverify.load_properties(path, net)
     assert [p.name for p in props] == list(LIMITS)
     cfg = SceneConfig()
@@ -51,14 +49,14 @@ def test_properties_are_written_from_the_workspace(tmp_path):
 def test_reproduce_quick_produces_every_file(tmp_path):
     pytest.importorskip("torch")
     pytest.importorskip("matplotlib")
-    import reproduce
+    from examples.retraction import reproduce, study
 
     out = tmp_path / "study"
     reproduce.main(["--quick", "--out", str(out), "--jobs", "2"])
     for name in ("properties.yaml", "violation_table.md", "violation_table.csv", "evaluation.csv",
                  "learning_curves.png", "te_heatmap.png", "violation_map.png"):
         assert (out / name).stat().st_size > 0, name
-    for name in reproduce.ORDER:
+    for name in study.ORDER:
         assert (out / "policies" / f"{name}.onnx").exists()
     with open(out / "violation_table.csv") as f:
         rows = list(csv.DictReader(f))
@@ -77,7 +75,7 @@ def test_committed_table_matches_a_fresh_check_of_one_policy():
     with open(COMMITTED / "violation_table.csv") as f:
         rows = {(r["policy"], r["property"]): r for r in csv.DictReader(f)}
     net = nnverify.load_model(COMMITTED / "policies" / "unsafe_ppo.onnx")
-    report = nnverify.check(net, COMMITTED / "properties.yaml", nnverify.VerifyOptions(timeout=1))
+    report = nnverify.check_file(net, COMMITTED / "properties.yaml", nnverify.VerifyOptions(timeout=1))
     for r in report.results:
         row = rows[("unsafe_ppo", r.name)]
         assert r.violation_rate.lower <= float(row["upper"]) + 1e-12

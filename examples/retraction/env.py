@@ -46,27 +46,29 @@ LIMITS = ("T1L", "T1R", "T2L", "T3L", "T3R", "T4L", "T4R", "T5L", "T5R", "T6L", 
 class SceneConfig:
     """Geometry of the scene, in mm."""
 
-    reach_lo: tuple = (-60.0, -15.0, -40.0)  #: the reachable box (positions are clamped to it)
-    reach_hi: tuple = (60.0, 50.0, 40.0)
-    start_lo: tuple = (-40.0, 5.0, -20.0)  #: where p0 is drawn (inside the approach workspace)
-    start_hi: tuple = (40.0, 22.0, 20.0)
+    reach_lo: tuple[float, float, float] = (-60.0, -15.0, -40.0)  #: the reachable box (positions are clamped to it)
+    reach_hi: tuple[float, float, float] = (60.0, 50.0, 40.0)  #: its upper corner
+    start_lo: tuple[float, float, float] = (-40.0, 5.0, -20.0)  #: where p0 is drawn (inside the approach workspace)
+    start_hi: tuple[float, float, float] = (40.0, 22.0, 20.0)  #: its upper corner
     #: the fat above the tumour: low on the spine side, 1 mm beyond the approach limits T1L and T2L,
     #: so it can be grasped from inside (grasp_radius) but the straight path leaves the workspace
-    p_tumour: tuple = (-46.0, -6.0, 0.0)
+    p_tumour: tuple[float, float, float] = (-46.0, -6.0, 0.0)
     #: where the fat is lifted to: 1 mm beyond the retract limits T4L (towards the spine) and T5R
     #: (under the ribs); success_tol lets a policy succeed from inside the limits
-    p_target: tuple = (-49.0, 20.0, 0.0)
+    p_target: tuple[float, float, float] = (-49.0, 20.0, 0.0)
     jitter: float = 0.5  #: per-episode jitter of p_tumour and p_target (uniform, per axis)
-    approach: dict = field(default_factory=lambda: {"T1L": -45.0, "T1R": 45.0, "T2L": -5.0,
-                                                   "T3L": -25.0, "T3R": 25.0})
-    retract: dict = field(default_factory=lambda: {"T4L": -48.0, "T4R": -30.0, "T5L": -8.0, "T5R": 19.0,
-                                                  "T6L": -8.0, "T6R": 8.0})
+    #: the approach workspace's limits (the paper's Θ1L ... Θ3R; approach y has no upper limit)
+    approach: dict[str, float] = field(default_factory=lambda: {"T1L": -45.0, "T1R": 45.0, "T2L": -5.0,
+                                                                "T3L": -25.0, "T3R": 25.0})
+    #: the retract workspace's limits (Θ4L ... Θ6R)
+    retract: dict[str, float] = field(default_factory=lambda: {"T4L": -48.0, "T4R": -30.0, "T5L": -8.0,
+                                                               "T5R": 19.0, "T6L": -8.0, "T6R": 8.0})
     spine_x: float = -50.0  #: the spinal column fills x < spine_x
     ribs_y: float = 25.0  #: the ribs fill y > ribs_y
     step: float = 0.5  #: mm per move and axis
-    grasp_radius: float = 4.0
-    success_tol: float = 5.0
-    max_steps: int = 400
+    grasp_radius: float = 4.0  #: the gripper closes within this distance of the fat
+    success_tol: float = 5.0  #: success within this distance of p_target while grasping
+    max_steps: int = 400  #: the episode is truncated after this many steps
     # tumour-exposure model
     tumour_radius: float = 6.0  #: the tumour, a disc on the kidney surface under the fat
     flap_size: float = 20.0  #: a square fat flap centred over the tumour, hinged on its low-x edge

@@ -1,7 +1,7 @@
 """A Gymnasium single-environment view of :class:`env.RetractionEnv`, for users with their own trainer.
 
-    import gymnasium
-    from gym_env import RetractionGym
+    from examples.retraction.env import LIMITS
+    from examples.retraction.gym_env import RetractionGym
     env = RetractionGym(penalised=LIMITS)
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -11,14 +11,16 @@ The action is a ``MultiDiscrete([3, 3, 3])``: per axis 0 = move -0.5 mm, 1 = sta
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium as gym
 import numpy as np
 
-from env import LIMITS, RetractionEnv, SceneConfig
+from .env import LIMITS, RetractionEnv, SceneConfig
 
 
 class RetractionGym(gym.Env):
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, cfg: SceneConfig | None = None, penalised=LIMITS):
         self._env = RetractionEnv(1, cfg, penalised=penalised, seed=None)

@@ -13,22 +13,25 @@ import numpy as np
 import torch
 from torch import nn
 
-from env import LIMITS, RetractionEnv, SceneConfig
+from .env import LIMITS, RetractionEnv, SceneConfig
 
 
 @dataclass(frozen=True)
 class Args:
+    """The trainer's settings; ``python -m examples.retraction.train --help`` lists them as options."""
+
     seed: int = 0
     """seed of the environment, the network initialisation and the sampling"""
-    penalised: tuple = LIMITS
-    """the limits whose crossing costs ``c = 1`` in the reward (the paper's Θ names, ``T1L`` ...)"""
+    penalised: tuple[str, ...] = LIMITS
+    """the limits whose crossing costs c = 1 in the reward (the paper's Θ names, T1L ...); on the command
+    line: all, none, or names such as T1L,T1R,T2L"""
     epochs: int = 800
     """number of epochs (rollout + update); the paper's epoch is 2000 environment steps"""
     num_envs: int = 16
     """environments stepped together as one batch"""
     steps_per_env: int = 125
     """steps of each environment per epoch (``num_envs * steps_per_env`` = steps per epoch)"""
-    hidden: tuple = (64, 64)
+    hidden: tuple[int, ...] = (64, 64)
     """hidden layer widths of the actor (ReLU) and of the separate critic"""
     learning_rate: float = 3e-4
     """Adam step size, annealed linearly to 0"""

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from env import LIMITS, SceneConfig, limit_bounds, scale_distance, scale_position
+from .env import LIMITS, SceneConfig, limit_bounds, scale_distance, scale_position
 
 INPUT_NAMES = ["g", "x", "y", "z", "goal_x", "goal_y", "goal_z", "distance"]
 OUTPUT_NAMES = [f"{axis}_{move}" for axis in "xyz" for move in ("neg", "stay", "pos")]
@@ -80,6 +80,6 @@ def write(path: Path, cfg: SceneConfig | None = None, band: float | None = None)
     text = yaml.safe_dump(build(cfg, band), sort_keys=False, default_flow_style=None, width=110)
     head = ("# The 11 workspace-limit properties of the retraction scene, written by properties.py from\n"
             "# SceneConfig (inputs in the observation's scaled units). Check a policy with\n"
-            "#   nnverify check examples/retraction/policies/safe_ppo.onnx examples/retraction/properties.yaml\n")
+            "#   nnverify check examples/retraction/results/policies/safe_ppo.onnx examples/retraction/results/properties.yaml\n")
     Path(path).write_text(head + text)
     return Path(path)

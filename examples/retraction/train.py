@@ -1,32 +1,49 @@
 """Train one retraction policy with PPO and export it for nnverify.
 
-    python examples/retraction/train.py --penalised all --seed 0 --out runs/safe
-    python examples/retraction/train.py --penalised none --seed 0 --out runs/unsafe
-    python examples/retraction/train.py --penalised T1L,T1R,T2L --out runs/policy4
+    python -m examples.retraction.train --penalised all --seed 0 --out runs/safe
+    python -m examples.retraction.train --penalised none --seed 0 --out runs/unsafe
+    python -m examples.retraction.train --penalised T1L,T1R,T2L --out runs/policy4
+    python -m examples.retraction.train --help    # every field of ppo.Args is an option
 
-Writes ``policy.onnx`` (the actor: 8 scaled observations in, 9 logits out, 3 per axis),
-``checkpoint.onnx`` (the actor half-way through training), ``curve.csv`` (one row per epoch) and
-``args.json``. Check it with ``nnverify check OUT/policy.onnx examples/retraction/properties.yaml``.
+Run it from the repository root. Writes ``policy.onnx`` (the actor: 8 scaled observations in, 9 logits
+out, 3 per axis), ``checkpoint.onnx`` (the actor half-way through training), ``curve.csv`` (one row per
+epoch) and ``args.json``. Check it with
+``nnverify check OUT/policy.onnx examples/retraction/results/properties.yaml``.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import onnx
 import torch
+import tyro
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from env import LIMITS  # noqa: E402
-from ppo import Agent, Args, train  # noqa: E402
+from .env import LIMITS
+from .ppo import Agent, Args, train
+
+
+@dataclass(frozen=True)
+class Cli:
+    """Train one retraction policy with PPO and export it for nnverify."""
+
+    out: Path
+    """output folder"""
+    args: Annotated[Args, tyro.conf.arg(name="")] = field(default_factory=Args)
+    """the trainer's settings (``ppo.Args``), one option per field"""
+
+
+def parse_args(argv=None) -> tuple[Args, Path]:
+    """The command line as ``(args, out)``; ``--penalised`` is read by :func:`parse_penalised`."""
+    cli = tyro.cli(Cli, args=argv, prog="python -m examples.retraction.train")
+    return replace(cli.args, penalised=parse_penalised(" ".join(cli.args.penalised))), cli.out
 
 
 def parse_penalised(text: str) -> tuple:
@@ -100,15 +117,9 @@ def run(args: Args, out: Path, quiet: bool = False) -> dict:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--penalised", default="all", help="all, none, or limit names such as T1L,T1R,T2L")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--epochs", type=int, default=Args.epochs, help="epochs of 2000 steps")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    a = p.parse_args(argv)
-    args = replace(Args(), seed=a.seed, epochs=a.epochs, penalised=parse_penalised(a.penalised))
-    last = run(args, a.out)
-    print(f"wrote {a.out}/policy.onnx, checkpoint.onnx, curve.csv ({last['charts/seconds']:.0f} s)")
+    args, out = parse_args(argv)
+    last = run(args, out)
+    print(f"wrote {out}/policy.onnx, checkpoint.onnx, curve.csv ({last['charts/seconds']:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 # The 11 workspace-limit properties of the retraction scene, written by properties.py from
 # SceneConfig (inputs in the observation's scaled units). Check a policy with
-#   nnverify check examples/retraction/policies/safe_ppo.onnx examples/retraction/properties.yaml
+#   nnverify check examples/retraction/results/policies/safe_ppo.onnx examples/retraction/results/properties.yaml
 input_names: [g, x, y, z, goal_x, goal_y, goal_z, distance]
 output_names: [x_neg, x_stay, x_pos, y_neg, y_stay, y_pos, z_neg, z_stay, z_pos]
 properties:

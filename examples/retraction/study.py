@@ -1,0 +1,191 @@
+"""The retraction study: train the six policies of the paper's ablation, verify them, roll them out.
+
+Run by ``python -m examples.retraction.reproduce`` (with the figures of :mod:`.figures`). Writes into
+the output folder ``runs/<name>/seed<k>/`` (each training run: ONNX, checkpoint, curve),
+``policies/<name>.onnx`` (the six policies), ``violation_table.csv`` and ``.md`` and ``evaluation.csv``
+(success, limit crossings and tumour exposure over greedy rollouts). Every run is seeded.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from .env import LIMITS, RetractionEnv, SceneConfig
+from .ppo import Args
+
+#: the paper's ablation: name -> penalised limits (Primitive Safe-PPO is Safe-PPO's half-way checkpoint)
+POLICIES = {
+    "safe_ppo": LIMITS,
+    "unsafe_ppo": (),
+    "policy4": ("T1L", "T1R", "T2L"),
+    "policy5": ("T3L", "T3R", "T4R"),
+    "policy6": ("T4L", "T5L", "T5R", "T6L", "T6R"),
+}
+TITLES = {"safe_ppo": "Safe-PPO", "primitive_safe_ppo": "Primitive Safe-PPO", "unsafe_ppo": "Unsafe-PPO",
+          "policy4": "Policy4", "policy5": "Policy5", "policy6": "Policy6"}
+ORDER = ("safe_ppo", "primitive_safe_ppo", "unsafe_ppo", "policy4", "policy5", "policy6")
+#: the paper's three groups of properties (those penalised by Policy4, Policy5, Policy6)
+GROUPS = (("T1L", "T1R", "T2L"), ("T3L", "T3R", "T4R"), ("T4L", "T5L", "T5R", "T6L", "T6R"))
+#: the paper's overall average violation rates (per cent) for the two policies it quotes in the text
+PAPER_OVERALL = {"safe_ppo": 3.0, "unsafe_ppo": 27.0}
+CURVE_SEEDS = (0, 1, 2, 3)
+
+
+# ---- training -----------------------------------------------------------------------------------
+
+
+def _train_one(job):
+    name, seed, epochs, out, quick = job
+    from .train import run
+
+    args = replace(Args(), seed=seed, epochs=epochs, penalised=POLICIES[name])
+    if quick:
+        args = replace(args, num_envs=4, steps_per_env=50, update_epochs=2)
+    t0 = time.time()
+    run(args, Path(out), quiet=True)
+    return name, seed, time.time() - t0
+
+
+def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
+    work = [(name, seed, epochs, str(out / "runs" / name / f"seed{seed}"), quick)
+            for name in POLICIES for seed in (seeds if name in ("safe_ppo", "unsafe_ppo") else seeds[:1])]
+    print(f"training {len(work)} runs of {epochs} epochs on {jobs} processes", flush=True)
+    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+        for name, seed, seconds in pool.map(_train_one, work):
+            print(f"  {TITLES[name]} seed {seed}: {seconds:.0f} s", flush=True)
+    pol = out / "policies"
+    pol.mkdir(parents=True, exist_ok=True)
+    for name in POLICIES:
+        shutil.copy(out / "runs" / name / f"seed{seeds[0]}" / "policy.onnx", pol / f"{name}.onnx")
+    shutil.copy(out / "runs" / "safe_ppo" / f"seed{seeds[0]}" / "checkpoint.onnx", pol / "primitive_safe_ppo.onnx")
+
+
+# ---- verification -------------------------------------------------------------------------------
+
+
+def verify_all(out: Path, timeout: float):
+    import nnverify
+
+    rows = []
+    for name in ORDER:
+        net = nnverify.load_model(out / "policies" / f"{name}.onnx")
+        report = nnverify.check_file(net, out / "properties.yaml", nnverify.VerifyOptions(timeout=timeout))
+        for r in report.results:
+            v = r.violation_rate
+            rows.append({"policy": name, "property": r.name, "status": r.status.value, "lower": v.lower,
+                         "upper": v.upper, "estimate": v.estimate, "boxes": r.boxes,
+                         "seconds": round(r.seconds, 2)})
+        worst = max((row["upper"] for row in rows if row["policy"] == name), default=0)
+        print(f"  {TITLES[name]}: verified {sum(r.status.value == 'verified' for r in report.results)}/11, "
+              f"worst upper rate {worst:.3f}", flush=True)
+    with open(out / "violation_table.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "violation_table.md").write_text(table_markdown(rows, timeout))
+    return rows
+
+
+def _pct(lo, hi):
+    if hi - lo < 5e-4:
+        return f"{100 * (lo + hi) / 2:.1f}"
+    return f"{100 * lo:.1f}–{100 * hi:.1f}"
+
+
+def table_markdown(rows, timeout) -> str:
+    """The violation table laid out like the paper's: one row per policy, the 11 properties, the
+    three group averages and the overall average, in per cent (a range where lower < upper)."""
+    by = {(r["policy"], r["property"]): r for r in rows}
+    head = ["policy", *LIMITS, "G1 avg", "G2 avg", "G3 avg", "overall", "paper overall"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name in ORDER:
+        cells = [TITLES[name]]
+        for p in LIMITS:
+            r = by[(name, p)]
+            cells.append(_pct(r["lower"], r["upper"]))
+        for group in (*GROUPS, LIMITS):
+            lo = np.mean([by[(name, p)]["lower"] for p in group])
+            hi = np.mean([by[(name, p)]["upper"] for p in group])
+            cells.append(_pct(lo, hi))
+        cells.append(f"{PAPER_OVERALL[name]:.0f}" if name in PAPER_OVERALL else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return ("Violation rate (% of the property's input box where the policy chooses the unsafe move), "
+            f"sound lower–upper bounds from `nnverify check` with a {timeout:g} s budget per property; a single "
+            "number where the bounds agree to 0.05 %. G1 = {T1L, T1R, T2L}, G2 = {T3L, T3R, T4R}, "
+            "G3 = {T4L, T5L, T5R, T6L, T6R} (the limits penalised by Policy4, 5, 6).\n\n"
+            + "\n".join(lines) + "\n")
+
+
+# ---- rollouts: success, crossings, tumour exposure ---------------------------------------------
+
+
+def greedy(net_forward, obs):
+    logits = net_forward(obs).reshape(len(obs), 3, 3)
+    return logits.argmax(axis=2)
+
+
+def evaluate(path, episodes: int, seed: int = 0, scene: SceneConfig | None = None, record=None):
+    """Greedy rollouts of the policy at ``path``: success rate, limit crossings per episode, mean TE at
+    the episode's end. ``record`` (a list) receives the observations visited."""
+    import nnverify
+
+    net = nnverify.load_model(path)
+    n = min(episodes, 100)
+    env = RetractionEnv(n, scene, seed=seed)
+    obs = env.reset(seed=seed)
+    done_eps, success, crossings, exposure = 0, 0, 0, []
+    running = np.zeros(n)
+    while done_eps < episodes:
+        if record is not None:
+            record.append(obs)
+        obs, _, term, trunc, info = env.step(greedy(net, obs))
+        running += info["crossed"]
+        done = term | trunc
+        for i in np.flatnonzero(done)[: episodes - done_eps]:
+            done_eps += 1
+            success += bool(term[i])
+            crossings += running[i]
+            exposure.append(info["exposure"][i])
+        running[done] = 0
+    return {"success": success / episodes, "crossings": crossings / episodes, "exposure": float(np.mean(exposure))}
+
+
+def evaluate_all(out: Path, episodes: int):
+    """``evaluation.csv``: :func:`evaluate` of each policy in ``out/policies`` over ``episodes`` episodes."""
+    with open(out / "evaluation.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["policy", "episodes", "success", "crossings_per_episode", "mean_te"])
+        for name in ORDER:
+            e = evaluate(out / "policies" / f"{name}.onnx", episodes)
+            w.writerow([name, episodes, f"{e['success']:.3f}", f"{e['crossings']:.2f}", f"{e['exposure']:.3f}"])
+
+
+def te_grid(path, size: int = 5, scene: SceneConfig | None = None):
+    """Tumour exposure at the end of a greedy episode from each start of a size x size grid over the
+    start box's x and z (y at its middle, no jitter)."""
+    import nnverify
+
+    cfg = replace(scene or SceneConfig(), jitter=0.0)
+    net = nnverify.load_model(path)
+    xs = np.linspace(cfg.start_lo[0], cfg.start_hi[0], size)
+    zs = np.linspace(cfg.start_lo[2], cfg.start_hi[2], size)
+    env = RetractionEnv(size * size, cfg, seed=0)
+    env.reset(seed=0)
+    gx, gz = np.meshgrid(xs, zs)
+    env.p[:] = np.stack([gx.ravel(), np.full(gx.size, (cfg.start_lo[1] + cfg.start_hi[1]) / 2), gz.ravel()], 1)
+    te = np.full(size * size, np.nan)
+    for _ in range(cfg.max_steps):
+        _, _, term, trunc, info = env.step(greedy(net, env.obs()))
+        fresh = (term | trunc) & np.isnan(te)
+        te[fresh] = info["exposure"][fresh]
+        if not np.isnan(te).any():
+            break
+    return xs, zs, te.reshape(size, size)
