@@ -78,3 +78,28 @@ def test_rounding_of_the_constant_is_charged():
     c = np.array([-0.1])  # f = x - 0.1 + 1e-17 y: f <= 0 only on a set of share 0 (x = 0.1 exactly)
     assert fast_shares_below(a, c, lo, hi)[0] == 0.0
     assert share_below_exact(a[0], c[0], lo[0], hi[0]) == 0
+
+
+def test_found_by_review_subnormal_scales_float32_boxes_and_bad_boxes():
+    """A subnormal largest coefficient once scaled to inf (share 1); float32 boxes were subtracted in
+    float32; NaN or inverted boxes must prove nothing."""
+    one = (np.zeros((1, 1)), np.ones((1, 1)))
+    for A, C in (([[1e-310]], [-5e-311]), ([[1e-310]], [-1e-320]), ([[1e-310, -3e-311]], [-1e-320])):
+        A = np.array(A)
+        lo, hi = np.zeros_like(A), np.ones_like(A)
+        exact = share_below_exact(A[0], C[0], lo[0], hi[0])
+        assert fast_shares_below(A, np.array(C), lo, hi)[0] <= exact
+    got = fast_shares_below(np.array([[1.0]]), np.array([-(3.0 - 1e-9)]),
+                            np.array([[-1e-7]], np.float32), np.array([[3.0]], np.float32))[0]
+    assert got <= share_below_exact([1.0], -(3.0 - 1e-9), [float(np.float32(-1e-7))], [3.0])
+    assert share_below_exact([1.0], -0.5, [0.0], [np.nan]) == 0
+    assert share_below_exact([1.0], -0.5, [1.0], [0.0]) == 0
+    assert fast_shares_below(np.array([[1.0]]), np.array([-0.5]), *one)[0] == pytest.approx(0.5)
+    assert fast_shares_below(np.array([[1.0]]), np.array([-0.5]), np.ones((1, 1)), np.zeros((1, 1)))[0] == 0
+
+
+def test_many_coefficients_near_the_drop_threshold_keep_a_useful_bound():
+    for k in range(6, 11):
+        a = np.array([[1.0] + [1.01e-3] * (k - 1)])
+        got = fast_shares_below(a, np.array([-0.5]), np.zeros_like(a), np.ones_like(a))[0]
+        assert 0.48 < got <= share_below_exact(a[0], -0.5, np.zeros(k), np.ones(k))

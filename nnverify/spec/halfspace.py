@@ -76,10 +76,13 @@ def share_below_exact(a, c, lower, upper, strict: bool = False) -> Fraction:
     """A lower bound (exact rational) of the share of the box where ``a · x + c <= 0`` (``< 0`` if
     ``strict``); ``c`` may be a sequence of floats, summed exactly. Degenerate inputs (``l == u``)
     enter the constant."""
-    const = sum((Fraction(float(v)) for v in np.atleast_1d(c)), Fraction(0))
+    a, lower, upper = (np.asarray(v, dtype=np.float64) for v in (a, lower, upper))
+    cs = np.atleast_1d(np.asarray(c, dtype=np.float64))
+    if not all(np.all(np.isfinite(v)) for v in (a, lower, upper, cs)) or np.any(upper < lower):
+        return Fraction(0)  # nothing is proved on a box that is not one
+    const = sum((Fraction(float(v)) for v in cs), Fraction(0))
     coefs = []
-    for ai, li, ui in zip(np.asarray(a, dtype=np.float64), np.asarray(lower, dtype=np.float64),
-                          np.asarray(upper, dtype=np.float64)):
+    for ai, li, ui in zip(a, lower, upper):
         fa, fl = Fraction(float(ai)), Fraction(float(li))
         const += fa * fl
         if ui > li and ai != 0:
@@ -132,7 +135,7 @@ def shares_below(A, C, lower, upper, strict=False) -> np.ndarray:
 
 # ---- the same bound in float64, for batches: rigorous error terms instead of exact arithmetic ----
 
-FLOAT_DROP = 1e-3  # the float path drops coefficients below this share of the largest (a lower bound)
+FLOAT_DROPS = (1e-3, 1e-1)  # the float path drops coefficients below these shares of the largest
 FLOAT_DIMS = 10  # and keeps at most this many (2^10 vertices)
 
 
@@ -167,55 +170,79 @@ def fast_shares_below(A, C, lower, upper) -> np.ndarray:
     where ``A[i] · x + C[i] <= 0`` (or ``< 0``: the same share unless no coefficient is left, when
     the constant must be proved negative). Float64 with rigorous error terms, so it may be looser
     than :func:`share_below` (it drops more coefficients and subtracts its own error): it is meant
-    for whole batches of boxes. Rows with infinite or NaN values get 0."""
+    for whole batches of boxes. Rows with infinite or NaN values, or inverted boxes, get 0.
+
+    Coefficients below a share of the largest are dropped (their weight moved to the constant): at
+    ``FLOAT_DROPS[0]`` and at ``FLOAT_DROPS[1]``, and the larger of the two bounds is kept (many
+    coefficients just above a threshold make the vertex sum ill-conditioned; dropping them is then
+    the better bound)."""
     A = np.asarray(A, dtype=np.float64)
     n, d = A.shape
     C = np.asarray(C, dtype=np.float64).reshape(n)
-    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
-        w = upper - lower
-        b = A * w
-        ok = np.isfinite(b).all(axis=1) & np.isfinite(C) & np.isfinite(lower).all(axis=1)
-        b = np.where(ok[:, None], b, 0.0)
-        al = np.where(ok[:, None], A * lower, 0.0)
-        Cz = np.where(ok, C, 0.0)
-        # s = -(C + A · l), rounded down with its error; the error of each b_i (w's rounding and the
-        # product's, plus underflow) moves to s too: sum b t <= s - sum |db| implies the exact one
-        s = -(Cz + al.sum(axis=1))
-        s_err = gamma(d + 1) * (np.abs(Cz) + np.abs(al).sum(axis=1)) + (d + 2) * ETA
-        b_err = (3 * U * np.abs(b) + 2 * ETA).sum(axis=1)
-        # t_i -> 1 - t_i where b_i < 0: s grows by |b_i|
-        neg = np.where(b < 0, -b, 0.0).sum(axis=1)
-        beta = np.abs(b)
-        s = s + neg
-        s_err = s_err + gamma(d + 2) * (np.abs(s) + neg) + b_err
-        # keep the largest coefficients; the dropped ones' weight moves to s
-        order = np.argsort(-beta, axis=1)
-        beta = np.take_along_axis(beta, order, axis=1)
-        top = beta[:, :1]
-        keep = (beta > 0) & (beta >= FLOAT_DROP * top) & (np.arange(d) < FLOAT_DIMS)
-        dropped = np.where(keep, 0.0, beta).sum(axis=1)
-        s = s - dropped
-        s_err = s_err + gamma(d + 2) * (np.abs(s) + dropped)
-        s_low = s - s_err  # exact sum b t <= s_low (with the kept b) implies f(x) <= 0
-        s_low = np.nextafter(s_low, -np.inf)
+    lower = np.asarray(lower, dtype=np.float64).reshape(n, d)
+    upper = np.asarray(upper, dtype=np.float64).reshape(n, d)
+    out = np.zeros(n)
+    with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
+        ok, beta, s, s_err = _prepare(A, C, lower, upper)
+        for drop in FLOAT_DROPS:
+            out = np.maximum(out, _shares(ok, beta, s, s_err, drop))
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+
+def _prepare(A, C, lower, upper):
+    """Per row: whether it can be bounded, the sorted (descending) coefficients ``beta >= 0`` of
+    ``sum beta t <= s`` over the unit cube, ``s`` and a bound of its error (``s`` is exact up to
+    ``s_err``, the coefficients' own rounding included)."""
+    n, d = A.shape
+    w = upper - lower
+    b = A * w
+    ok = (np.isfinite(b).all(axis=1) & np.isfinite(C) & np.isfinite(lower).all(axis=1)
+          & np.isfinite(upper).all(axis=1) & (w >= 0).all(axis=1))
+    b = np.where(ok[:, None], b, 0.0)
+    al = np.where(ok[:, None], A * lower, 0.0)
+    Cz = np.where(ok, C, 0.0)
+    # s = -(C + A · l) with its error; the error of each b_i (w's rounding and the product's, plus
+    # underflow) moves to s too: sum b t <= s - sum |db| implies the exact inequality
+    s = -(Cz + al.sum(axis=1))
+    s_err = gamma(d + 1) * (np.abs(Cz) + np.abs(al).sum(axis=1)) + (d + 2) * ETA
+    b_err = (3 * U * np.abs(b) + 2 * ETA).sum(axis=1)
+    # t_i -> 1 - t_i where b_i < 0: s grows by |b_i|
+    neg = np.where(b < 0, -b, 0.0).sum(axis=1)
+    s = s + neg
+    s_err = s_err + gamma(d + 2) * (np.abs(s) + neg) + b_err
+    beta = -np.sort(-np.abs(b), axis=1)
+    return ok & np.isfinite(s) & np.isfinite(s_err), beta, s, s_err
+
+
+def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
+    """The lower bounds of :func:`fast_shares_below` with coefficients below ``drop`` of the largest
+    (and beyond ``FLOAT_DIMS``) moved to the constant."""
+    n, d = beta.shape
+    keep = (beta > 0) & (beta >= drop * beta[:, :1]) & (np.arange(d) < FLOAT_DIMS)
+    dropped = np.where(keep, 0.0, beta).sum(axis=1)
+    s = s - dropped
+    s_low = np.nextafter(s - (s_err + gamma(d + 2) * (np.abs(s) + dropped)), -np.inf)
     out = np.zeros(n)
     k_of = keep.sum(axis=1)
     none = ok & (k_of == 0)
     out[none] = np.where(s_low[none] > 0, 1.0, 0.0)
     for k in np.unique(k_of[ok & (k_of > 0)]):
         rows = np.nonzero(ok & (k_of == k))[0]
-        bk = beta[rows, :k]
-        scale = np.exp2(-np.floor(np.log2(bk[:, 0])))  # a power of two: exact, largest entry in [1, 2)
-        bk = bk * scale[:, None]
-        sk = s_low[rows] * scale
-        sk = np.where(sk < 2.0**-1000, np.minimum(sk, 0.0), sk)  # scaled down past the normals: no credit
+        # scaled by a power of two (exact: ldexp), the largest coefficient in [1, 2)
+        e = 1 - np.frexp(beta[rows, 0])[1]
+        bk = np.ldexp(beta[rows, :k], e[:, None])
+        sk = np.ldexp(s_low[rows], e)
+        sk = np.where(np.abs(sk) < 2.0**-1000, np.minimum(sk, 0.0), sk)  # scaled down past the normals
         total_hi = np.nextafter(bk.sum(axis=1) * (1 + gamma(k)), np.inf)
-        # past the middle, the complement: P(sum b t <= s) = 1 - P(sum b t' < T - s)
+        # past the middle, the complement: P(sum b t <= s) = 1 - P(sum b t' < T - s), which needs an
+        # upper bound of the complement's share (its argument rounded up, F + E rounded up)
         flip = 2 * sk > total_hi
         arg = np.where(flip, np.nextafter(total_hi - sk, np.inf), sk)
         F, E = _cdf_bounds(bk, arg, int(k))
-        low = np.where(flip, 1.0 - (F + E), F - E)
+        low = np.where(flip, 1.0 - np.nextafter(F + E, np.inf), F - E)
         low = np.where(sk <= 0, 0.0, low)
         low = np.where(sk >= total_hi, 1.0, low)
+        low = np.where(np.isfinite(sk) & np.isfinite(low), low, 0.0)
         out[rows] = np.clip(np.nextafter(low, -np.inf), 0.0, 1.0)
-    return np.where(np.isfinite(out), out, 0.0)
+    return out
