@@ -235,14 +235,17 @@ def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
         sk = np.ldexp(s_low[rows], e)
         sk = np.where(np.abs(sk) < 2.0**-1000, np.minimum(sk, 0.0), sk)  # scaled down past the normals
         total_hi = np.nextafter(bk.sum(axis=1) * (1 + gamma(k)), np.inf)
+        out[rows] = np.where(sk >= total_hi, np.where(np.isfinite(sk), 1.0, 0.0), 0.0)  # all or nothing
+        inside = (sk > 0) & (sk < total_hi)
+        if not inside.any():
+            continue
+        rows, bk, sk, total_hi = rows[inside], bk[inside], sk[inside], total_hi[inside]
         # past the middle, the complement: P(sum b t <= s) = 1 - P(sum b t' < T - s), which needs an
         # upper bound of the complement's share (its argument rounded up, F + E rounded up)
         flip = 2 * sk > total_hi
         arg = np.where(flip, np.nextafter(total_hi - sk, np.inf), sk)
         F, E = _cdf_bounds(bk, arg, int(k))
         low = np.where(flip, 1.0 - np.nextafter(F + E, np.inf), F - E)
-        low = np.where(sk <= 0, 0.0, low)
-        low = np.where(sk >= total_hi, 1.0, low)
-        low = np.where(np.isfinite(sk) & np.isfinite(low), low, 0.0)
+        low = np.where(np.isfinite(low), low, 0.0)
         out[rows] = np.clip(np.nextafter(low, -np.inf), 0.0, 1.0)
     return out

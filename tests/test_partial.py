@@ -1,0 +1,63 @@
+"""Proved parts of undecided boxes (nnverify.search.partial), against hand-computed shares and
+against sampled points of the affine bounds' sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnverify.search.partial import proved_fractions
+
+
+def _affine(coef, const):
+    return np.array(coef, dtype=np.float64), np.array(const, dtype=np.float64)
+
+
+def test_one_row_hand_computed():
+    """m(x) = x - 0.25 on [0, 1], known exactly (L = U = m): safe where x > 0.25, violated where
+    x <= 0.25."""
+    lo, hi = np.zeros((1, 1)), np.ones((1, 1))
+    aff = _affine([[[1.0]]], [[-0.25]])
+    safe, viol = proved_fractions(aff, aff, [np.array([0])], lo, hi)
+    assert safe[0] == pytest.approx(0.75, abs=1e-12) and safe[0] <= 0.75
+    assert viol[0] == pytest.approx(0.25, abs=1e-12) and viol[0] <= 0.25
+
+
+def test_without_upper_bounds_nothing_is_proved_violated():
+    lo, hi = np.zeros((1, 1)), np.ones((1, 1))
+    safe, viol = proved_fractions(_affine([[[1.0]]], [[-0.25]]), None, [np.array([0])], lo, hi)
+    assert viol[0] == 0 and safe[0] > 0.7
+
+
+def test_two_rows_of_one_alternative_and_two_alternatives():
+    """Unit square. One alternative {m0 <= 0 and m1 <= 0} with m0 = x - 0.5, m1 = y - 0.5: violated
+    on the quarter x, y <= 0.5 (Bonferroni gives exactly 1 - 0.5 - 0.5 = 0 there: a lower bound),
+    safe on at least max(0.5, 0.5)."""
+    lo, hi = np.zeros((1, 2)), np.ones((1, 2))
+    aff = _affine([[[1.0, 0.0], [0.0, 1.0]]], [[-0.5, -0.5]])
+    safe, viol = proved_fractions(aff, aff, [np.array([0, 1])], lo, hi)
+    assert 0.5 - 1e-12 <= safe[0] <= 0.75 and 0.0 <= viol[0] <= 0.25
+    # two alternatives {m0 <= 0} or {m1 <= 0}: safe only where both are positive (share 0.25;
+    # Bonferroni: 1 - 0.5 - 0.5 = 0), violated on at least max(0.5, 0.5)
+    safe, viol = proved_fractions(aff, aff, [np.array([0]), np.array([1])], lo, hi)
+    assert 0.0 <= safe[0] <= 0.25 and 0.5 - 1e-12 <= viol[0] <= 0.75
+
+
+def test_fractions_are_below_the_sampled_shares_of_the_affine_sets(rng):
+    n, d, r = 30, 3, 2
+    lo = rng.normal(size=(n, d))
+    hi = lo + rng.random((n, d))
+    cl = rng.normal(size=(n, r, d))
+    kl = -(cl * (lo + hi)[:, None, :] / 2).sum(axis=2) + rng.normal(size=(n, r)) * 0.3
+    cu, ku = cl.copy(), kl + np.abs(rng.normal(size=(n, r)))  # U >= L everywhere
+    groups = [np.array([0]), np.array([1])]
+    safe, viol = proved_fractions((cl, kl), (cu, ku), groups, lo, hi)
+    assert np.all(safe + viol <= 1.0)
+    for i in range(n):
+        x = lo[i] + rng.random((20000, d)) * (hi[i] - lo[i])
+        L = x @ cl[i].T + kl[i]
+        U = x @ cu[i].T + ku[i]
+        safe_mc = np.mean(np.all(L > 0, axis=1))  # every alternative has its (one) row proved positive
+        viol_mc = np.mean(np.any(U <= 0, axis=1))  # some alternative has all its rows proved <= 0
+        tol = 5 * np.sqrt(0.25 / 20000)
+        assert safe[i] <= safe_mc + tol and viol[i] <= viol_mc + tol
