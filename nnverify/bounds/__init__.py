@@ -1,10 +1,15 @@
 """Bound methods chosen by name, and the property margin folded into the last layer.
 
 ``compute_bounds(net, lower, upper, method="interval")`` is the public entry point. A method is a function
-``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> Bounds`` on
-batches (:class:`~nnverify.bounds.base.Bounds`: ``pre`` and ``coef`` filled with ``keep=True``) (``prior``: bounds known to hold entering some layers, see :mod:`nnverify.bounds.prior`); :data:`METHODS`
-maps names to them, so adding a method means adding an entry here, not editing the layers. With
+``(layers, lower, upper, keep=False, upper_needed=True, prior=None) -> Bounds`` on batches
+(:class:`~nnverify.bounds.base.Bounds`: ``pre`` and ``coef`` filled with ``keep=True``; ``prior``: bounds
+known to hold entering some layers, see :mod:`nnverify.bounds.prior`); :data:`METHODS` maps names to
+them, so adding a method means adding an entry here, not editing the layers. With
 ``upper_needed=False`` a method may return looser (still sound) upper bounds to save work.
+
+Each method keeps one rule per layer kind in a table keyed by the classes of
+:mod:`nnverify.model.layers` (``interval.IBP``, ``linear.LINEAR``, ``crown.CROWN``); the forward
+methods share one layer loop, :func:`~nnverify.bounds.base.propagate`.
 
 The verifier never bounds ``y`` and then subtracts intervals: for the rows ``A`` of a property's unsafe
 set it bounds the margins ``A y - b`` directly, by composing ``A`` into the network's last affine layer

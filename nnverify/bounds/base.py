@@ -1,4 +1,5 @@
-"""The value every bound method returns: :class:`Bounds`."""
+"""The value every bound method returns, :class:`Bounds`, and the layer loop of the forward methods,
+:func:`propagate`."""
 
 from __future__ import annotations
 
@@ -60,3 +61,26 @@ class Bounds:
         pre = None if self.pre is None else tuple(valid(a, b) for a, b in self.pre)
         coef = None if self.coef is None else np.nan_to_num(self.coef, nan=0.0, posinf=0.0, neginf=0.0)
         return Bounds(*valid(self.lower, self.upper), pre, coef)
+
+
+def propagate(layers, rules, state, apply, keep: bool = False, prior=None):
+    """The layer loop of the forward bound methods (``interval``, ``linear``), written once.
+
+    ``state`` is what a method carries from one layer to the next; its attributes ``lo`` and ``hi``
+    hold the concrete bounds of the current units, (n, units) each. For each layer ``k`` in turn:
+
+    1. the bounds are intersected with ``prior[k]`` when there is one (bounds known to hold entering
+       the layer, see :mod:`nnverify.bounds.prior`);
+    2. with ``keep=True`` they are recorded: ``pre[k]``;
+    3. the method's rule for the layer's kind is applied: ``state = apply(rules[type(layer)], layer, state)``.
+
+    Returns the last state and ``pre`` (a tuple, or None without ``keep``).
+    """
+    pre = []
+    for k, layer in enumerate(layers):
+        if prior is not None and prior[k] is not None:
+            state.lo, state.hi = np.fmax(state.lo, prior[k][0]), np.fmin(state.hi, prior[k][1])
+        if keep:
+            pre.append((state.lo, state.hi))
+        state = apply(rules[type(layer)], layer, state)
+    return state, (tuple(pre) if keep else None)

@@ -18,30 +18,37 @@ Which bounds are built this way:
   bounds). This is what makes the method tight: the forward bounds keep a unit's upper and lower
   functions apart and lose the cancellations between them where a later unit adds them with weights
   of both signs, the backward ones do not. With one activation below, there is nothing to cancel and
-  both give the same bounds (measured: not one unit of ACAS Xu's second ReLU changes), so those are
-  left alone. Layer by layer, each refined layer's relaxations serve the next one (DeepPoly's order);
+  both give the same bounds, so those are left alone. Layer by layer, each refined layer's
+  relaxations serve the next one (DeepPoly's order);
 * the **outputs** (the property margins, once they are folded into the last layer), both signs in one
   pass, or the lower bounds only (``upper_needed=False``).
 
 Each step's rounding is bounded a priori (Higham's gamma on the sums of absolute values, the forward
-bounds of ``v`` sizing the products' errors) and subtracted, so every bound holds for the real-number
-semantics of the stored weights. Results are intersected with the forward bounds, so the method is
-never looser than ``linear`` (nor than ``interval``).
+bounds of ``v`` sizing the products' errors; each step's docstring gives its argument) and
+subtracted, so every bound holds for the real-number semantics of the stored weights. Results are
+intersected with the forward bounds, so the method is never looser than ``linear`` (nor than
+``interval``).
 
 Cost: the forward pass, then per unstable unit and per layer below it a product of a ``(2, units)``
 row pair with the layer's weights (gathered over all boxes of the batch, so the work is proportional
 to the number of unstable units, not to the layer widths), and the outputs' pass.
+
+:data:`CROWN` maps each layer kind to its rule: ``data(layer, v_in, v_out)``, what the backward step
+needs from the bounds entering and leaving the layer (computed once per box), and ``step(layer, data,
+lam, c, err)``, the backward step itself.
 """
 
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import numpy as np
 
-from nnverify.bounds.linear import linear_bounds
-from nnverify.bounds.relax import SMOOTH, relu_slopes, smooth_lines
 from nnverify.bounds.base import Bounds
+from nnverify.bounds.linear import linear_bounds
+from nnverify.bounds.relax import relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
-from nnverify.model.network import Dense, ReLU
+from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
 
 
 def _vmax(bounds):
@@ -52,7 +59,7 @@ def _vmax(bounds):
 # ---- per layer, what the backward step needs from the layer's input bounds (arrays (n, units)) ----
 
 
-def _dense_data(layer: Dense, v_in):
+def _dense_data(layer: Dense, v_in, v_out):
     """The rounding term per output unit, ``gamma (|W| vmax + |b|)`` plus the fused-weight errors, and
     per box ``sum vmax``: each entry of ``lam W`` may lose up to ``(m + 1) ETA`` to underflow, which
     costs up to that times ``|v_i|`` in the function's value."""
@@ -63,7 +70,7 @@ def _dense_data(layer: Dense, v_in):
     return gamma(layer.out_size + 1) * size + own + ETA, vmax.sum(axis=1)
 
 
-def _relu_data(z_in):
+def _relu_data(layer: ReLU, z_in, v_out):
     """The slopes of the relaxation, the upper intercept (>= 0) and ``up_slope * max|z|``."""
     lo, _ = z_in
     mid, ls, us = relu_slopes(*z_in)
@@ -72,18 +79,14 @@ def _relu_data(z_in):
     return ls, us, ui, us * zmax, zmax.sum(axis=1)
 
 
-def _smooth_data(layer, z_in):
+def _smooth_data(layer, z_in, v_out):
+    """The lines of :func:`nnverify.bounds.relax.smooth_lines`, ``max|z|`` and its sum per box."""
     zmax = _vmax(z_in)
     return (*smooth_lines(layer, *z_in), zmax, zmax.sum(axis=1))
 
 
-def _layer_data(layer, v_in, v_out):
-    if isinstance(layer, Dense):
-        return _dense_data(layer, v_in)
-    if isinstance(layer, ReLU):
-        return _relu_data(v_in)
-    if type(layer) in SMOOTH:
-        return _smooth_data(layer, v_in)
+def _constant_data(layer, v_in, v_out):
+    """The bounds of the layer's output: all :func:`_back_constant` uses."""
     return v_out
 
 
@@ -91,7 +94,9 @@ def _layer_data(layer, v_in, v_out):
 
 
 def _back_dense(layer: Dense, data, lam, c, err):
-    """``lam · (W v + b) + c`` = ``(lam W) · v + (c + lam · b)`` plus the rounding residual."""
+    """``lam · (W v + b) + c`` = ``(lam W) · v + (c + lam · b)`` plus the rounding residual: ``|lam|``
+    times the data's per-unit term (the products ``lam W`` and ``lam · b`` against ``|W| vmax + |b|``),
+    ``gamma(m + 1) |c|`` for the sum, and the underflow of the entries of ``lam W``."""
     term, vsum = data
     n, r, m = lam.shape
     err = err + (np.einsum("nrm,nm->nr", np.abs(lam), term) + gamma(m + 1) * np.abs(c)
@@ -101,7 +106,7 @@ def _back_dense(layer: Dense, data, lam, c, err):
     return lam, c, err
 
 
-def _back_relu(layer, data, lam, c, err):
+def _back_relu(layer: ReLU, data, lam, c, err):
     """The ReLU relaxation without (n, r, m) temporaries for the lines: the lower slope is 0 or 1
     (exact products), the lower intercept 0 and the upper intercept >= 0."""
     ls, us, ui, usz, zsum = data
@@ -117,7 +122,8 @@ def _back_relu(layer, data, lam, c, err):
 
 
 def _back_smooth(layer, data, lam, c, err):
-    """Replace ``v = f(z)`` by its lower line where ``lam >= 0`` and its upper line where ``lam < 0``."""
+    """Tanh and Sigmoid: replace ``v = f(z)`` by its lower line where ``lam >= 0`` and its upper line
+    where ``lam < 0``."""
     ls, li, us, ui, zmax, zsum = data
     pos = lam >= 0
     slope = np.where(pos, ls[:, None, :], us[:, None, :])
@@ -134,7 +140,8 @@ def _back_smooth(layer, data, lam, c, err):
 
 
 def _back_constant(layer, data, lam, c, err):
-    """Any other layer: ``v`` lies in its interval; nothing is propagated further back."""
+    """Any monotone activation (LeakyReLU): ``v`` lies in its interval; nothing is propagated further
+    back. Rounding: the two sums (gamma of their absolute values) and the addition to ``c``."""
     lo, hi = data
     add = np.einsum("nrm,nm->nr", np.maximum(lam, 0.0), lo) + np.einsum("nrm,nm->nr", np.minimum(lam, 0.0), hi)
     m = lam.shape[2]
@@ -143,24 +150,29 @@ def _back_constant(layer, data, lam, c, err):
     return np.zeros_like(lam), c + add, err
 
 
-def _back_step(layer):
-    if isinstance(layer, Dense):
-        return _back_dense
-    if isinstance(layer, ReLU):
-        return _back_relu
-    if type(layer) in SMOOTH:
-        return _back_smooth
-    return _back_constant
+class _Rule(NamedTuple):
+    data: Callable  # (layer, v_in, v_out) -> the arrays (n, ...) the step needs
+    step: Callable  # (layer, data, lam, c, err) -> (lam, c, err)
+
+
+CROWN = {
+    Dense: _Rule(_dense_data, _back_dense),
+    ReLU: _Rule(_relu_data, _back_relu),
+    LeakyReLU: _Rule(_constant_data, _back_constant),
+    Tanh: _Rule(_smooth_data, _back_smooth),
+    Sigmoid: _Rule(_smooth_data, _back_smooth),
+}
 
 
 def _backward(layers, data, lam, lower, upper):
     """Sound lower bounds (n, r) of the rows ``lam`` (n, r, outputs) of ``layers``' output over the
-    boxes, and the input coefficients used. ``data[k]`` is :func:`_layer_data` of layer ``k``."""
+    boxes, and the input coefficients used. ``data[k]`` is the :data:`CROWN` rule's data of layer ``k``."""
     n, r = lam.shape[:2]
     c = np.zeros((n, r))
     err = np.zeros((n, r))
     for k in range(len(layers) - 1, -1, -1):
-        lam, c, err = _back_step(layers[k])(layers[k], data[k], lam, c, err)
+        layer = layers[k]
+        lam, c, err = CROWN[type(layer)].step(layer, data[k], lam, c, err)
     d = lower.shape[1]
     val = np.einsum("nrd,nd->nr", np.maximum(lam, 0.0), lower) + np.einsum("nrd,nd->nr", np.minimum(lam, 0.0), upper)
     xmax = _vmax((lower, upper))
@@ -208,20 +220,20 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     stable are not refined.
     """
     fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
-    if not any(isinstance(layer, Dense) for layer in layers):
+    if not any(layer.is_affine for layer in layers):
         return fwd if keep else Bounds(fwd.lower, fwd.upper)
     lo, hi = fwd.lower, fwd.upper
     pre = list(fwd.pre) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        if isinstance(layer, ReLU) and activations >= 2 and isinstance(layers[k - 1], Dense):
+        if type(layer) is ReLU and activations >= 2 and layers[k - 1].is_affine:
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
             out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
             pre[k + 1] = (np.fmax(out_lo, np.maximum(pre[k][0], 0.0)), np.fmin(out_hi, np.maximum(pre[k][1], 0.0)))
-        if not isinstance(layer, Dense):
+        if not layer.is_affine:
             activations += 1
-        data.append(_layer_data(layer, pre[k], pre[k + 1]))
+        data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()

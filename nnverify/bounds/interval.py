@@ -7,21 +7,20 @@ A box ``[l, u]`` is carried layer by layer. An affine layer works in centre/radi
 which is the exact range of an affine map over a box. Monotone activations (ReLU, LeakyReLU with
 alpha >= 0, Tanh, Sigmoid) map the end points: ``[f(l), f(u)]``, also exact.
 
-Soundness under rounding: the float64 results are widened by a rigorous a-priori error term (see
-:mod:`nnverify.fparith` and :func:`dense_slack`): ``(2 gamma(k+1) + 10u)·(rowsum|W|·max|x| + |b|)``
-covers every rounding of the step (centre, radius, both products, the final sums), and the layer's own
-error terms cover fused weights. Tanh and Sigmoid are
-widened by 16 ulps relative, well above the few-ulp error of the math library's ``tanh``/``exp``, and
-clipped to their ranges.
+Soundness under rounding: each rule's docstring gives its argument. In short, the affine step is
+widened by a rigorous a-priori error term (see :mod:`nnverify.fparith` and :func:`dense_slack`), the
+piecewise-linear activations are exact or rounded outward by one ulp, and Tanh and Sigmoid are widened
+by 16 ulps relative.
 
-All functions take and return batches: ``lower`` and ``upper`` of shape (n, size).
+:data:`IBP` maps each layer kind to its rule, ``(layer, lower, upper) -> (lower, upper)`` on batches
+(arrays of shape (n, size)); the ``linear`` method uses the same rules for its concrete bounds.
 """
 
 import numpy as np
 
-from nnverify.bounds.base import Bounds
+from nnverify.bounds.base import Bounds, propagate
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up, valid, widen
-from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, _sigmoid
+from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, sigmoid
 
 
 def dense_slack(layer: Dense):
@@ -42,6 +41,9 @@ def dense_slack(layer: Dense):
 
 
 def _ibp_dense(layer: Dense, lower, upper):
+    """``W c + b -+ |W| r``, widened by :func:`dense_slack`: ``(2 gamma(k+1) + 10u)·(rowsum|W|·max|x| +
+    |b|)`` covers every rounding of the step (centre, radius, both products, the final sums), and the
+    layer's own error terms cover fused weights. An overflow gives the infinite bound."""
     big = np.maximum(-lower, upper).max(axis=1, keepdims=True)  # max|x| over the box, exactly
     if layer.half_W is not None:  # (l + u) W/2 = c W and (u - l) |W|/2 = r |W|, halving exact
         yc = (lower + upper) @ layer.half_W.T
@@ -58,10 +60,13 @@ def _ibp_dense(layer: Dense, lower, upper):
 
 
 def _ibp_relu(layer: ReLU, lower, upper):
+    """``[max(l, 0), max(u, 0)]``: exact, no rounding."""
     return np.maximum(lower, 0.0), np.maximum(upper, 0.0)
 
 
 def _ibp_leaky_relu(layer: LeakyReLU, lower, upper):
+    """``[f(l), f(u)]`` (monotone for ``alpha >= 0``): the one rounded product ``alpha * x`` is stepped
+    one ulp outward, below the exact value at ``l`` and above it at ``u``."""
     a = layer.alpha
     lo = np.where(lower >= 0, lower, down(a * lower))
     hi = np.where(upper >= 0, upper, up(a * upper))
@@ -69,12 +74,16 @@ def _ibp_leaky_relu(layer: LeakyReLU, lower, upper):
 
 
 def _ibp_tanh(layer: Tanh, lower, upper):
+    """``[tanh(l), tanh(u)]`` widened by 16 ulps relative (well above the few-ulp error of the math
+    library's ``tanh``) plus the smallest normal, and clipped to ``[-1, 1]``."""
     lo, hi = widen(np.tanh(lower), np.tanh(upper), 16 * U)
     return np.maximum(lo, -1.0), np.minimum(hi, 1.0)
 
 
 def _ibp_sigmoid(layer: Sigmoid, lower, upper):
-    lo, hi = widen(_sigmoid(lower), _sigmoid(upper), 16 * U)
+    """``[s(l), s(u)]`` widened by 16 ulps relative (above the few-ulp error of ``exp``, the sum and
+    the division) plus the smallest normal, and clipped to ``[0, 1]``."""
+    lo, hi = widen(sigmoid(lower), sigmoid(upper), 16 * U)
     return np.maximum(lo, 0.0), np.minimum(hi, 1.0)
 
 
@@ -87,6 +96,20 @@ IBP = {
 }
 
 
+class _Box:
+    """The interval method's state: the bounds of the current units."""
+
+    __slots__ = ("lo", "hi")
+
+    def __init__(self, lo, hi):
+        self.lo, self.hi = lo, hi
+
+
+def _apply(rule, layer, box: _Box) -> _Box:
+    box.lo, box.hi = rule(layer, box.lo, box.hi)
+    return box
+
+
 def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
     """Propagate a batch of boxes through ``layers``.
 
@@ -95,11 +118,5 @@ def interval_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool
     ``prior`` (one entry per layer, None or known bounds entering it, see :mod:`nnverify.bounds.prior`) is
     intersected with the bounds entering each layer.
     """
-    pre = []
-    for k, layer in enumerate(layers):
-        if prior is not None and prior[k] is not None:
-            lower, upper = np.fmax(lower, prior[k][0]), np.fmin(upper, prior[k][1])
-        if keep:
-            pre.append((lower, upper))
-        lower, upper = IBP[type(layer)](layer, lower, upper)
-    return Bounds(lower, upper, tuple(pre) if keep else None)
+    box, pre = propagate(layers, IBP, _Box(lower, upper), _apply, keep, prior)
+    return Bounds(box.lo, box.hi, pre)

@@ -10,12 +10,14 @@ exactly (``W+ Ll + W- Lu`` for the lower one); a ReLU with pre-activation bounds
 straddle 0 gets the upper line ``s (z - l)`` with ``s = u / (u - l)`` rounded up, and the lower line
 ``z`` when ``u > -l``, else ``0`` (the adaptive choice of CROWN/DeepPoly). Concrete bounds of each
 layer are the minimum and maximum of these functions over the box, intersected with the interval
-bounds. Tanh and Sigmoid get two parallel lines of slope ``min(f'(l), f'(u))``; other activations
-(LeakyReLU) are bounded by their interval image (a constant function).
+bounds. Tanh and Sigmoid get two parallel lines of slope ``min(f'(l), f'(u))``; LeakyReLU is
+bounded by its interval image (a constant function), the rule for any monotone activation.
 
 Rounding: each step adds to ``el``/``eu`` an a-priori bound of its own rounding error (the same
 ``(2 gamma + 10u)`` form as the interval method, on the sums of absolute coefficients times
-``max(max|x|, 1)``), so the bounds hold for the real-number semantics of the stored weights.
+``max(max|x|, 1)``), so the bounds hold for the real-number semantics of the stored weights; each
+rule's docstring gives its argument. :data:`LINEAR` maps each layer kind to its rule,
+``(layer, state, box) -> state``.
 
 The cost is about ``2 (d + 1)`` times that of interval propagation: meant for the small input
 dimension of control policies (ACAS Xu has 5 inputs).
@@ -25,11 +27,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.bounds.interval import IBP, _ibp_dense
+from nnverify.bounds.base import Bounds, propagate
+from nnverify.bounds.interval import IBP
 from nnverify.bounds.relax import relu_slopes, smooth_lines
-from nnverify.bounds.base import Bounds
 from nnverify.fparith import ETA, SLACK, U, gamma, valid
-from nnverify.model.network import Dense, ReLU, Sigmoid, Tanh
+from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
 
 
 class _State:
@@ -56,7 +58,12 @@ def _concretize(F, A, c, r, xa, lower: bool):
 
 
 def _lin_dense(layer: Dense, s: _State, box):
-    """``W+ Ll + W- Lu = W Lc - |W| Ld`` with ``Lc, Ld = (Lu +- Ll) / 2``: two products, not four."""
+    """``W+ Ll + W- Lu = W Lc - |W| Ld`` with ``Lc, Ld = (Lu +- Ll) / 2``: two products, not four.
+
+    Rounding: the new coefficients' (halves, products, sums, bias) as a bound on the function values
+    over the box, ``(2 gamma(2k+2) + 10u) (|W| (Al + Au) + |b|) max(max|x|, 1)``, plus the layer's own
+    error terms and the underflow of each entry; the old ``el``/``eu`` are carried through ``W+``/``W-``
+    (grown by ``gamma``). The concrete bounds are intersected with the interval rule's."""
     c, r, xa = box
     n, d1, k = s.Ll.shape
     m = layer.out_size
@@ -87,11 +94,15 @@ def _lin_dense(layer: Dense, s: _State, box):
     lo = _concretize(Ll, spread, c, r, xa, True) - el * SLACK  # SLACK (> 1 + 4u) covers this rounding
     hi = _concretize(Lu, spread, c, r, xa, False) + eu * SLACK
     lo, hi = valid(lo, hi)  # an overflow proves nothing: then the interval bounds below decide
-    ibp_lo, ibp_hi = _ibp_dense(layer, s.lo, s.hi)
+    ibp_lo, ibp_hi = IBP[Dense](layer, s.lo, s.hi)
     return _State(Ll, Lu, el, eu, np.fmax(lo, ibp_lo), np.fmin(hi, ibp_hi), spread, spread)
 
 
 def _lin_relu(layer: ReLU, s: _State, box):
+    """The relaxation of :func:`nnverify.bounds.relax.relu_slopes` (the triangle's upper line, the
+    adaptive lower line 0 or ``z``). Rounding: the lower function is kept or zeroed (exact); the upper
+    one is scaled and shifted, which costs ``3u`` of its absolute coefficient sum times
+    ``max(max|x|, 1)``, plus underflow, on the unstable units."""
     c, r, xa = box
     lo, hi = s.lo, s.hi
     mid, low_slope, up_scale = relu_slopes(lo, hi)
@@ -112,7 +123,9 @@ def _lin_relu(layer: ReLU, s: _State, box):
 def _lin_smooth(layer, s: _State, box):
     """Tanh and Sigmoid: the parallel lines of :func:`nnverify.bounds.relax.smooth_lines` (slope
     ``lam = min f'`` on the unit's bounds, through ``(l, f(l))`` below and ``(u, f(u))`` above) applied to
-    the unit's lower and upper linear functions; ``lam >= 0`` keeps each on its side."""
+    the unit's lower and upper linear functions; ``lam >= 0`` keeps each on its side. Rounding: the
+    scaled coefficients and shifted constants cost ``3u`` of the absolute coefficient sums times
+    ``max(max|x|, 1)``, plus underflow; the old ``el``/``eu`` are scaled by ``lam`` (grown by ``2u``)."""
     c, r, xa = box
     lam, a_lo, _, a_hi = smooth_lines(layer, s.lo, s.hi)
     Ll = s.Ll * lam[:, None, :]
@@ -130,7 +143,8 @@ def _lin_smooth(layer, s: _State, box):
 
 
 def _lin_constant(layer, s: _State, box):
-    """Any monotone activation: its interval image as a constant function."""
+    """Any monotone activation: its interval image (the :data:`~nnverify.bounds.interval.IBP` rule,
+    rounded there) as a constant function; no error term."""
     lo, hi = IBP[type(layer)](layer, s.lo, s.hi)
     n, d1, m = s.Ll.shape
     Ll = np.zeros((n, d1, m))
@@ -140,7 +154,13 @@ def _lin_constant(layer, s: _State, box):
     return _State(Ll, Lu, zeros, zeros, lo, hi, np.abs(lo), np.abs(hi))
 
 
-LINEAR = {Dense: _lin_dense, ReLU: _lin_relu, Tanh: _lin_smooth, Sigmoid: _lin_smooth}
+LINEAR = {
+    Dense: _lin_dense,
+    ReLU: _lin_relu,
+    LeakyReLU: _lin_constant,
+    Tanh: _lin_smooth,
+    Sigmoid: _lin_smooth,
+}
 
 
 def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
@@ -160,15 +180,9 @@ def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool =
     eye[:, np.arange(d), np.arange(d)] = 1.0
     zeros = np.zeros((n, d))
     ones = np.ones((n, d))
-    s = _State(eye, eye.copy(), zeros, zeros, lower, upper, ones, ones)
     box = (c, r, xa)
-    pre = []
-    for k, layer in enumerate(layers):
-        if prior is not None and prior[k] is not None:
-            s.lo, s.hi = np.fmax(s.lo, prior[k][0]), np.fmin(s.hi, prior[k][1])
-        if keep:
-            pre.append((s.lo, s.hi))
-        s = LINEAR.get(type(layer), _lin_constant)(layer, s, box)
+    s, pre = propagate(layers, LINEAR, _State(eye, eye.copy(), zeros, zeros, lower, upper, ones, ones),
+                       lambda rule, layer, state: rule(layer, state, box), keep, prior)
     if keep:
-        return Bounds(s.lo, s.hi, tuple(pre), s.Ll[:, :-1, :])
+        return Bounds(s.lo, s.hi, pre, s.Ll[:, :-1, :])
     return Bounds(s.lo, s.hi)

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.model.network import Dense
-
 
 def _outward(x, direction):
     with np.errstate(over="ignore"):  # beyond float32's range: +-inf, then stepped back if on the wrong side
@@ -26,13 +24,14 @@ def _outward(x, direction):
 
 
 class Prior:
-    """Packs the bounds entering the activation layers of ``layers`` into one float32 row per box."""
+    """Packs the bounds entering the activation layers of ``layers`` (every layer that is not affine)
+    into one float32 row per box."""
 
     def __init__(self, layers, n_inputs: int):
         self.slots = []  # (layer index, units)
         units = n_inputs
         for k, layer in enumerate(layers):
-            if isinstance(layer, Dense):
+            if layer.is_affine:
                 units = layer.out_size
             else:
                 self.slots.append((k, units))

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from nnverify.fparith import ETA, U, down, up, widen
-from nnverify.model.network import Sigmoid, Tanh, _sigmoid
+from nnverify.model.layers import Sigmoid, Tanh, sigmoid, sigmoid_derivative, tanh_derivative
 
 
 def relu_slopes(lo, hi):
@@ -35,17 +35,8 @@ def relu_slopes(lo, hi):
     return mid, low_slope, up_slope
 
 
-def tanh_derivative(x):
-    t = np.tanh(x)
-    return 1.0 - t * t
-
-
-def sigmoid_derivative(x):
-    s = _sigmoid(x)
-    return s * (1.0 - s)
-
-
-SMOOTH = {Tanh: (np.tanh, tanh_derivative), Sigmoid: (_sigmoid, sigmoid_derivative)}
+# the smooth activations: their float function and derivative, each a few ulps from the exact value
+SMOOTH = {Tanh: (np.tanh, tanh_derivative), Sigmoid: (sigmoid, sigmoid_derivative)}
 
 
 def smooth_lines(layer, lo, hi):

@@ -12,23 +12,10 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-from nnverify.model.network import Dense, LeakyReLU, ReLU
+from nnverify.model.layers import Dense, LeakyReLU, ReLU
 
 MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (about 4 us per parameter and point)
 CONFIRM_PARAMS = 20_000  # up to this size every counterexample is also confirmed exactly
-
-
-def supported(layers, max_params: int = MAX_PARAMS) -> bool:
-    """True when :func:`forward` can evaluate ``layers`` exactly (and they have at most ``max_params``)."""
-    params = 0
-    for layer in layers:
-        if isinstance(layer, Dense):
-            if not layer.exact:
-                return False
-            params += layer.W.size + layer.b.size
-        elif not isinstance(layer, (ReLU, LeakyReLU)):
-            return False
-    return params <= max_params
 
 
 def affine(W, b, v) -> list:
@@ -37,17 +24,36 @@ def affine(W, b, v) -> list:
             for row, c in zip(W, b)]
 
 
+def _dense(layer: Dense, v) -> list:
+    return affine(layer.W, layer.b, v)
+
+
+def _relu(layer: ReLU, v) -> list:
+    return [a if a > 0 else Fraction(0) for a in v]
+
+
+def _leaky_relu(layer: LeakyReLU, v) -> list:
+    alpha = Fraction(float(layer.alpha))
+    return [a if a >= 0 else alpha * a for a in v]
+
+
+# the layer kinds with an exact rational semantics (a subset of nnverify.model.layers.LAYER_KINDS)
+EXACT = {Dense: _dense, ReLU: _relu, LeakyReLU: _leaky_relu}
+
+
+def supported(layers, max_params: int = MAX_PARAMS) -> bool:
+    """True when :func:`forward` can evaluate ``layers`` exactly: every kind has an exact semantics, the
+    affine layers carry no rounding error (not fused), and there are at most ``max_params`` parameters."""
+    if any(type(layer) not in EXACT or (layer.is_affine and not layer.exact) for layer in layers):
+        return False
+    return sum(layer.n_params for layer in layers) <= max_params
+
+
 def forward(layers, x) -> list:
     """The exact output (a list of Fractions) of ``layers`` at the point ``x``."""
     v = [Fraction(float(a)) for a in x]
     for layer in layers:
-        if isinstance(layer, Dense):
-            v = affine(layer.W, layer.b, v)
-        elif isinstance(layer, ReLU):
-            v = [a if a > 0 else Fraction(0) for a in v]
-        else:
-            alpha = Fraction(float(layer.alpha))
-            v = [a if a >= 0 else alpha * a for a in v]
+        v = EXACT[type(layer)](layer, v)
     return v
 
 

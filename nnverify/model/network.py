@@ -1,6 +1,7 @@
 """The network model: a small, explicit tuple of layers, and the plain forward pass.
 
-Loaders (ONNX, torch) only build this model. Every affine piece of a network ends up in a ``Dense``
+The layer kinds and their own float semantics live in :mod:`nnverify.model.layers` (re-exported
+here). Loaders (ONNX, torch) only build this model. Every affine piece of a network ends up in a ``Dense``
 layer; consecutive affine maps are fused into one by :func:`compose`, which keeps a rigorous bound of
 the rounding error of the fused weights, so that bounds computed on the fused layer still hold for the
 real-number semantics of the stored weights.
@@ -14,94 +15,12 @@ import numpy as np
 
 from nnverify.errors import ModelError
 from nnverify.fparith import ETA, SLACK, gamma
+from nnverify.model.layers import ACTIVATIONS, LAYER_KINDS, Dense, LeakyReLU, ReLU, Sigmoid, Tanh
+
+__all__ = ["ACTIVATIONS", "LAYER_KINDS", "Dense", "FusionOverflow", "LeakyReLU", "Network", "ReLU", "Sigmoid",
+           "Tanh", "compose", "describe", "forward", "forward_layers", "simplify"]
 
 FORWARD_BYTES = 32 << 20  # memory for one layer's values in one chunk of a forward pass
-
-
-@dataclass(frozen=True, eq=False)
-class Dense:
-    """``y = W x + b``, with ``W`` of shape (out, in).
-
-    ``w_err`` and ``b_err`` (shape (out,), non-negative) bound how far the stored float64 values are
-    from the exact real ones when the layer was computed from others (fusion, a division, folded batch
-    norm): ``|(W_true - W) x|_j <= w_err_j * max|x|`` and ``|b_true - b|_j <= b_err_j``. They are zero
-    for weights read as they are from a file.
-    """
-
-    W: np.ndarray
-    b: np.ndarray
-    w_err: np.ndarray = None
-    b_err: np.ndarray = None
-    abs_W: np.ndarray = field(init=False, repr=False, default=None)  # |W|, derived
-    row_sums: np.ndarray = field(init=False, repr=False, default=None)  # sum_i |W_ji|, derived
-    half_W: np.ndarray = field(init=False, repr=False, default=None)  # W / 2, derived (None if inexact)
-    half_abs_W: np.ndarray = field(init=False, repr=False, default=None)  # |W| / 2, derived
-
-    def __post_init__(self):
-        W = np.asarray(self.W, dtype=np.float64)
-        b = np.asarray(self.b, dtype=np.float64).reshape(-1)
-        if W.ndim != 2 or b.shape != (W.shape[0],):
-            raise ModelError(f"Dense layer needs W (out, in) and b (out,), got {W.shape} and {b.shape}")
-        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
-            raise ModelError("Dense layer has a weight or bias that is NaN or infinite")
-        zeros = np.zeros(W.shape[0])
-        w_err = zeros if self.w_err is None else np.asarray(self.w_err, dtype=np.float64)
-        b_err = zeros if self.b_err is None else np.asarray(self.b_err, dtype=np.float64)
-        abs_W = np.abs(W)
-        derived = [("W", W), ("b", b), ("w_err", w_err), ("b_err", b_err), ("abs_W", abs_W),
-                   ("row_sums", abs_W.sum(axis=1))]
-        # W / 2 is exact unless a weight is so small that halving it drops a bit (subnormal results)
-        if np.all((abs_W == 0) | (abs_W >= 2.0**-1021)):
-            derived += [("half_W", 0.5 * W), ("half_abs_W", 0.5 * abs_W)]
-        for name, value in derived:
-            value.setflags(write=False)
-            object.__setattr__(self, name, value)
-
-    @property
-    def in_size(self) -> int:
-        return self.W.shape[1]
-
-    @property
-    def out_size(self) -> int:
-        return self.W.shape[0]
-
-    @property
-    def exact(self) -> bool:
-        """True when the stored weights are the exact ones (no rounding error carried)."""
-        return not (np.any(self.w_err) or np.any(self.b_err))
-
-    @property
-    def weights_exact(self) -> bool:
-        return not np.any(self.w_err)
-
-
-@dataclass(frozen=True)
-class ReLU:
-    """``max(x, 0)``, element-wise."""
-
-
-@dataclass(frozen=True)
-class LeakyReLU:
-    """``x`` if ``x >= 0`` else ``alpha * x``; ``alpha >= 0`` keeps it monotone."""
-
-    alpha: float = 0.01
-
-    def __post_init__(self):
-        if not (np.isfinite(self.alpha) and self.alpha >= 0):
-            raise ModelError(f"LeakyReLU needs a slope alpha >= 0, got {self.alpha}")
-
-
-@dataclass(frozen=True)
-class Tanh:
-    """``tanh(x)``, element-wise."""
-
-
-@dataclass(frozen=True)
-class Sigmoid:
-    """``1 / (1 + exp(-x))``, element-wise."""
-
-
-ACTIVATIONS = (ReLU, LeakyReLU, Tanh, Sigmoid)
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,15 +46,16 @@ class Network:
             raise ModelError(f"{self.source or 'network'}: the first layer must be affine")
         sizes = [layers[0].in_size]
         for layer in layers:
-            if isinstance(layer, Dense):
+            if type(layer) not in LAYER_KINDS:  # the bound methods' tables are keyed by these classes
+                raise ModelError(f"unknown layer {layer!r}; the layer kinds are "
+                                 f"{', '.join(kind.__name__ for kind in LAYER_KINDS)}")
+            if layer.is_affine:
                 if layer.in_size != sizes[-1]:
                     raise ModelError(
                         f"{self.source or 'network'}: a layer takes {layer.in_size} inputs "
                         f"but the one before gives {sizes[-1]}"
                     )
                 sizes.append(layer.out_size)
-            elif not isinstance(layer, ACTIVATIONS):
-                raise ModelError(f"unknown layer {layer!r}")
             else:
                 sizes.append(sizes[-1])
         object.__setattr__(self, "layers", layers)
@@ -153,7 +73,7 @@ class Network:
 
     @property
     def n_params(self) -> int:
-        return sum(l.W.size + l.b.size for l in self.layers if isinstance(l, Dense))
+        return sum(layer.n_params for layer in self.layers)
 
     def __call__(self, x):
         return forward(self, x)
@@ -178,29 +98,10 @@ def forward_layers(layers, x, keep: bool = False) -> list:
     h = x
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow gives inf or NaN, which prove nothing
         for layer in layers:
-            h = _apply(layer, h)
+            h = layer.forward(h)
             if keep:
                 acts.append(h)
     return acts if keep else [h]
-
-
-def _apply(layer, h):
-    if isinstance(layer, Dense):
-        return h @ layer.W.T + layer.b
-    if isinstance(layer, ReLU):
-        return np.maximum(h, 0.0)
-    if isinstance(layer, LeakyReLU):
-        return np.where(h >= 0, h, layer.alpha * h)
-    if isinstance(layer, Tanh):
-        return np.tanh(h)
-    if isinstance(layer, Sigmoid):
-        return _sigmoid(h)
-    raise TypeError(f"unknown layer {layer!r}")
-
-
-def _sigmoid(x):
-    with np.errstate(over="ignore"):
-        return 1.0 / (1.0 + np.exp(-x))
 
 
 def compose(first: Dense, second: Dense) -> Dense:
@@ -271,16 +172,8 @@ def describe(net: Network) -> str:
     """A few lines naming each layer, its shape and the parameter count, for ``nnverify info``."""
     lines = [f"model: {net.source or '(in memory)'}",
              f"input: {net.input_name} shape {list(net.input_shape)} ({net.n_inputs} values)"]
-    size = net.n_inputs
     for i, layer in enumerate(net.layers):
-        if isinstance(layer, Dense):
-            note = "" if layer.weights_exact else "  (fused; rounding error tracked)"
-            lines.append(f"  {i:>3}  Dense      {layer.in_size:>5} -> {layer.out_size:<5} "
-                         f"{layer.W.size + layer.b.size:>8} params{note}")
-            size = layer.out_size
-        else:
-            extra = f"(alpha={layer.alpha})" if isinstance(layer, LeakyReLU) else ""
-            lines.append(f"  {i:>3}  {type(layer).__name__ + extra:<10} {size:>5}")
+        lines.append(f"  {i:>3}  {layer.describe(net.sizes[i])}")
     lines.append(f"output: {net.output_name} ({net.n_outputs} values)")
     lines.append(f"parameters: {net.n_params}")
     return "\n".join(lines)

@@ -3,9 +3,9 @@
 For an unsafe alternative ``{y : A y <= b}`` the margins ``m(x) = A y(x) - b`` are the outputs of the
 margin layers (the property folded into the last layer); a point violates when ``max_i m_i(x) <= 0``.
 From random starts in a box, signed gradient steps on ``max_i m_i`` (the subgradient of its largest
-row, back-propagated through the layers) are projected back into the box, with a step that shrinks
-from a quarter of the box's width. It finds the small violated regions that uniform sampling misses
-(ACAS Xu property 7 on network 1_9 is violated on about 1e-6 of its box).
+row, back-propagated through the layers by their ``backward``) are projected back into the box, with
+a step that shrinks from a quarter of the box's width. It finds the small violated regions that
+uniform sampling misses.
 
 Points found here are only candidates: the engine keeps one as a counterexample after a sound check.
 """
@@ -16,23 +16,15 @@ import time
 
 import numpy as np
 
-from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh, forward_layers
+from nnverify.model.network import forward_layers
 from nnverify.spec.volume import midpoint, sides, uniform
 
 
 def _backward(layers, acts, g):
+    """The gradient ``g`` of the output back-propagated to the input; ``acts`` from
+    :func:`~nnverify.model.network.forward_layers` with ``keep=True``."""
     for k in range(len(layers) - 1, -1, -1):
-        layer, z, out = layers[k], acts[k], acts[k + 1]
-        if isinstance(layer, Dense):
-            g = g @ layer.W
-        elif isinstance(layer, ReLU):
-            g = g * (z > 0)
-        elif isinstance(layer, LeakyReLU):
-            g = g * np.where(z >= 0, 1.0, layer.alpha)
-        elif isinstance(layer, Tanh):
-            g = g * (1.0 - out * out)
-        elif isinstance(layer, Sigmoid):
-            g = g * out * (1.0 - out)
+        g = layers[k].backward(g, acts[k], acts[k + 1])
     return g
 
 
@@ -64,8 +56,7 @@ def descend(layers, rows, x, lower, upper, steps: int, big: float = 0.25, deadli
 def starts_in(lower, upper, n, rng):
     """``n`` starting points in the box: the centre, then half uniform points and half points with
     each coordinate put on its lower face, its upper face or uniform between, with equal odds (a
-    ReLU network is piecewise linear, so its minima over a box often lie on faces: on ACAS Xu
-    property 7 of network 1_9 such starts reach the violated region about 30 times as often)."""
+    ReLU network is piecewise linear, so its minima over a box often lie on faces)."""
     x = uniform(lower, upper, rng.random((n, lower.size)))
     half = n // 2
     r = rng.random((n - half, lower.size))

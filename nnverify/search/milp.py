@@ -48,9 +48,24 @@ import numpy as np
 from nnverify.errors import OptionsError
 from nnverify.fparith import U, up
 from nnverify.model import exact
-from nnverify.model.network import Dense, ReLU
+from nnverify.model.layers import Dense, ReLU
 
-SUPPORTED = (Dense, ReLU)
+
+def _affine_phases(zl, zu):
+    """Another affine layer after the affine one: every unit passes as it is (active)."""
+    return np.ones(zl.size, dtype=bool), np.zeros(zl.size, dtype=bool)
+
+
+def _relu_phases(zl, zu):
+    """A ReLU after the affine layer: active where ``z >= 0``, inactive where ``z <= 0``, unstable (a
+    binary, the encoding above) elsewhere."""
+    return zl >= 0, zu <= 0
+
+
+# what follows an affine layer -> its units' (active, inactive) masks from the bounds (zl, zu) entering it;
+# the layer kinds this program encodes are the keys (a subset of nnverify.model.layers.LAYER_KINDS)
+PHASES = {Dense: _affine_phases, ReLU: _relu_phases}
+SUPPORTED = tuple(PHASES)
 TOL = 1e-9  # HiGHS's feasibility, integrality and dual tolerances
 SAFETY = 10.0
 WIDEN = 1e-6  # the scaled bounds' room for the rounding of the coefficients
@@ -60,7 +75,7 @@ _HIGHS = {"primal_feasibility_tolerance": TOL, "dual_feasibility_tolerance": TOL
 
 
 def require_supported(layers) -> None:
-    bad = sorted({type(layer).__name__ for layer in layers if not isinstance(layer, SUPPORTED)})
+    bad = sorted({type(layer).__name__ for layer in layers if type(layer) not in PHASES})
     if bad:
         raise OptionsError(f"the exact check (complete=True) needs a network of Dense and ReLU layers; "
                            f"this one has {', '.join(bad)}")
@@ -140,7 +155,7 @@ class _Scaled:
         self.n_vars = free.size
         bounds = list(pre[1:]) + [margins]  # bounds[k]: the bounds of layer k's output
         for k, layer in enumerate(layers):
-            if not isinstance(layer, Dense):
+            if not layer.is_affine:  # an activation is encoded with the affine layer before it
                 continue
             zl, zu = bounds[k]
             own = layer.w_err * float(v_max.max(initial=0.0)) + layer.b_err  # fused-weight errors, original units
@@ -157,10 +172,7 @@ class _Scaled:
                 self.out, self.out_err, self.theta = zh, z_err, -z_c / z_r
                 self.theta_err = 2 * U * np.abs(self.theta)
                 break
-            if isinstance(layers[k + 1], ReLU):
-                on, off = zl >= 0, zu <= 0
-            else:  # another affine layer follows: every unit passes as it is
-                on, off = np.ones(zl.size, dtype=bool), np.zeros(zl.size, dtype=bool)
+            on, off = PHASES[type(layers[k + 1])](zl, zu)
             mid = np.flatnonzero(~(on | off))
             act = np.flatnonzero(on)
             if mid.size and np.max(z_rerr[mid]) > WIDEN / 4:

@@ -2,9 +2,11 @@
 
 * ``widest``: the longest side, normalised by the domain's side (ties to the lowest index).
 * ``smear`` (ReluVal, Wang et al. 2018): for the margin row that blocks the proof, an interval of its
-  gradient with respect to the inputs over the box is propagated backwards through the ReLU masks the
-  forward bounds found (derivative ``[1,1]`` for active, ``[0,0]`` for inactive, ``[0,1]`` for unstable
-  units); the smear of input ``i`` is ``max|grad_i| * width_i``, the most the margin can move along it.
+  gradient with respect to the inputs over the box is propagated backwards through the layers
+  (each layer's ``backward_interval``: for a ReLU the masks the forward bounds found, derivative
+  ``[1,1]`` for active, ``[0,0]`` for inactive, ``[0,1]`` for unstable units; for another activation
+  the interval of its derivative over the unit's bounds); the smear of input ``i`` is
+  ``max|grad_i| * width_i``, the most the margin can move along it.
 
   The masks come from the bound method's own pre-activation bounds (tighter with ``linear``).
 * ``coef``: with the linear method, ``|coef_i| * width_i``, the part of the margin's lower bound that
@@ -23,8 +25,6 @@ from __future__ import annotations
 import numpy as np
 
 from nnverify.bounds.interval import interval_bounds
-from nnverify.bounds.relax import SMOOTH
-from nnverify.model.network import Dense, LeakyReLU, ReLU
 
 
 def split_widest(layers, lower, upper, scale, rows, bounds):
@@ -53,19 +53,6 @@ def target_rows(margin_lower, margin_upper, groups, hit):
     return row
 
 
-def _derivative(layer, lo, hi):
-    """Interval of the activation's derivative over [lo, hi] (not rounded: heuristics only)."""
-    if isinstance(layer, LeakyReLU):
-        a = layer.alpha
-        return np.where(lo > 0, 1.0, min(a, 1.0)), np.where(hi > 0, max(1.0, a), a)
-    if type(layer) in SMOOTH:
-        f = SMOOTH[type(layer)][1]
-        near = np.clip(0.0, lo, hi)
-        far = np.where(np.abs(lo) > np.abs(hi), lo, hi)
-        return f(far), f(near)
-    raise TypeError(layer)
-
-
 def split_smear(layers, lower, upper, scale, rows, bounds):
     return _pick(_gradient_smear(layers, lower, upper, rows, bounds), lower, upper, scale)
 
@@ -91,18 +78,7 @@ def _gradient_smear(layers, lower, upper, rows, bounds):
             else interval_bounds(layers, lower, upper, keep=True)).pre
     g_lo = g_hi = layers[-1].W[rows]  # (n, k): the exact gradient of the chosen margin row
     for layer, (lo, hi) in zip(reversed(layers[:-1]), reversed(seen[:-1])):
-        if isinstance(layer, Dense):
-            c, r = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2
-            gc, gr = c @ layer.W, r @ layer.abs_W
-            g_lo, g_hi = gc - gr, gc + gr
-        elif isinstance(layer, ReLU):  # derivative 1 (active), 0 (inactive) or [0, 1] (unstable)
-            on, off = lo > 0, hi <= 0
-            g_lo = np.where(on, g_lo, np.where(off, 0.0, np.minimum(g_lo, 0.0)))
-            g_hi = np.where(on, g_hi, np.where(off, 0.0, np.maximum(g_hi, 0.0)))
-        else:
-            d_lo, d_hi = _derivative(layer, lo, hi)
-            cands = (g_lo * d_lo, g_lo * d_hi, g_hi * d_lo, g_hi * d_hi)
-            g_lo, g_hi = np.minimum.reduce(cands), np.maximum.reduce(cands)
+        g_lo, g_hi = layer.backward_interval(g_lo, g_hi, lo, hi)
     return np.maximum(np.abs(g_lo), np.abs(g_hi)) * (upper - lower)
 
 
