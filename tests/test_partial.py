@@ -61,3 +61,44 @@ def test_fractions_are_below_the_sampled_shares_of_the_affine_sets(rng):
         viol_mc = np.mean(np.any(U <= 0, axis=1))  # some alternative has all its rows proved <= 0
         tol = 5 * np.sqrt(0.25 / 20000)
         assert safe[i] <= safe_mc + tol and viol[i] <= viol_mc + tol
+
+
+def test_crown_affine_bounds_hold_at_sampled_points(rng):
+    from conftest import random_net
+
+    from nnverify.bounds import METHODS
+    from nnverify.model.network import forward_layers
+
+    for act in ("relu", "tanh", "sigmoid", "leaky"):
+        net = random_net(rng, [3, 12, 12, 2], act=act)
+        c = rng.normal(size=(6, 3))
+        r = rng.random((6, 3)) * 0.5
+        b = METHODS["crown"](net.layers, c - r, c + r, keep=True)
+        (cl, kl), (cu, ku) = b.affine_lower, b.affine_upper
+        for i in range(6):
+            x = c[i] - r[i] + rng.random((2000, 3)) * 2 * r[i]
+            y = forward_layers(net.layers, x)[-1]
+            assert np.all(x @ cl[i].T + kl[i] <= y + 1e-12), act
+            assert np.all(x @ cu[i].T + ku[i] >= y - 1e-12), act
+        assert METHODS["crown"](net.layers, c - r, c + r, keep=True, upper_needed=False).affine_upper is None
+
+
+def test_proved_fractions_of_a_network_bracket_its_true_shares(rng):
+    """On a real network's margin (y_0 - y_1 <= 0 unsafe), the proved-violated fraction of a box is below
+    the sampled violating share and the proved-safe fraction below the sampled safe share."""
+    from conftest import random_net
+
+    from nnverify.bounds import METHODS, margin_layers
+
+    net = random_net(rng, [2, 16, 16, 2])
+    layers = margin_layers(net, np.array([[1.0, -1.0]]), np.zeros(1))
+    lo = rng.normal(size=(20, 2))
+    hi = lo + rng.random((20, 2))
+    b = METHODS["crown"](layers, lo, hi, keep=True)
+    safe, viol = proved_fractions(b.affine_lower, b.affine_upper, [np.array([0])], lo, hi)
+    assert (safe + viol).max() > 0.5  # they do prove something
+    for i in range(20):
+        x = lo[i] + rng.random((20000, 2)) * (hi[i] - lo[i])
+        m = net(x) @ np.array([1.0, -1.0])
+        tol = 5 * np.sqrt(0.25 / 20000)
+        assert viol[i] <= np.mean(m <= 0) + tol and safe[i] <= np.mean(m > 0) + tol

@@ -166,7 +166,9 @@ CROWN = {
 
 def _backward(layers, data, lam, lower, upper):
     """Sound lower bounds (n, r) of the rows ``lam`` (n, r, outputs) of ``layers``' output over the
-    boxes, and the input coefficients used. ``data[k]`` is the :data:`CROWN` rule's data of layer ``k``."""
+    boxes, the input coefficients used and the affine constants: ``lam_out · x + const <= row(x)`` at
+    every ``x`` of the box (``const`` is the backward constant with every rounding error charged, the
+    concretisation's included). ``data[k]`` is the :data:`CROWN` rule's data of layer ``k``."""
     n, r = lam.shape[:2]
     c = np.zeros((n, r))
     err = np.zeros((n, r))
@@ -179,11 +181,13 @@ def _backward(layers, data, lam, lower, upper):
     err = err + (gamma(d + 2) * (np.einsum("nrd,nd->nr", np.abs(lam), xmax) + np.abs(c)) + (d + 2) * ETA) * SLACK
     raw = val + c
     out = down(down(raw) - err)
+    const = down(c - err)  # one rounded difference, stepped below the exact one
     # an overflow says nothing about the sign (and down(inf) would be finite): no bound
     with np.errstate(over="ignore", invalid="ignore"):
         if not np.isfinite(np.sum(raw) + np.sum(err)):
             out = np.where(np.isfinite(raw) & np.isfinite(err), out, -np.inf)
-    return out, lam
+            const = np.where(np.isfinite(c) & np.isfinite(err), const, -np.inf)
+    return out, lam, const
 
 
 def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
@@ -202,7 +206,7 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
         start[p, 0, u] = 1.0
         start[p, 1, u] = -1.0
         sub = [tuple(a[b] for a in dk) for dk in data[:k]]
-        val, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
+        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
         lo[b, u] = np.fmax(lo[b, u], val[:, 0])
         hi[b, u] = np.fmin(hi[b, u], -val[:, 1])
     return lo, hi
@@ -237,10 +241,13 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()
-    both, lam = _backward(layers, data, lam, lower, upper)
+    both, lam, const = _backward(layers, data, lam, lower, upper)
     lo = np.fmax(lo, both[:, :m])
     if upper_needed:
         hi = np.fmin(hi, -both[:, m:])
     if keep:
-        return Bounds(lo, hi, tuple(pre[:-1]), np.transpose(lam[:, :m, :], (0, 2, 1)))
+        # the upper rows bound -m from below: -m >= lam x + const, so m <= -lam x - const
+        upper_affine = (-lam[:, m:, :], -const[:, m:]) if upper_needed else None
+        return Bounds(lo, hi, tuple(pre[:-1]), np.transpose(lam[:, :m, :], (0, 2, 1)),
+                      (lam[:, :m, :], const[:, :m]), upper_affine)
     return Bounds(lo, hi)
