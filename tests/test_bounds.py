@@ -4,7 +4,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from conftest import exact_forward, random_box, random_net, uniform
+from helpers import exact_forward, random_box, random_net, uniform
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import DATA, onnx_model
+from helpers import DATA, onnx_model
 from onnx import helper
 
 from nnverify.cli.main import main

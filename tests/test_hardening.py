@@ -8,7 +8,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from conftest import exact_forward
+from helpers import exact_forward
 
 import nnverify
 from nnverify.bounds import METHODS

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import DATA, onnx_model, reference_output
+from helpers import DATA, onnx_model, reference_output
 from onnx import helper
 
 from nnverify import compute_bounds, load_model

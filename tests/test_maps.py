@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import DATA, onnx_model, random_net
+from helpers import DATA, onnx_model, random_net
 from onnx import helper
 
 from nnverify import Box, Property, violation_map

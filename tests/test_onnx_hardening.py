@@ -10,7 +10,7 @@ from decimal import Decimal, localcontext
 import numpy as np
 import onnx
 import pytest
-from conftest import reference_output
+from helpers import reference_output
 from onnx import TensorProto, helper, numpy_helper
 
 from nnverify import compute_bounds, load_model

@@ -64,7 +64,7 @@ def test_fractions_are_below_the_sampled_shares_of_the_affine_sets(rng):
 
 
 def test_crown_affine_bounds_hold_at_sampled_points(rng):
-    from conftest import random_net
+    from helpers import random_net
 
     from nnverify.bounds import METHODS
     from nnverify.model.network import forward_layers
@@ -86,7 +86,7 @@ def test_crown_affine_bounds_hold_at_sampled_points(rng):
 def test_proved_fractions_of_a_network_bracket_its_true_shares(rng):
     """On a real network's margin (y_0 - y_1 <= 0 unsafe), the proved-violated fraction of a box is below
     the sampled violating share and the proved-safe fraction below the sampled safe share."""
-    from conftest import random_net
+    from helpers import random_net
 
     from nnverify.bounds import METHODS, margin_layers
 

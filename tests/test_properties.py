@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import ACASXU, DATA
+from helpers import ACASXU, DATA
 
 from nnverify.errors import PropertyError
 from nnverify.spec import All, Any, Argmax, Box, Greater, InRange, Linear, NotArgmax, Property

@@ -3,7 +3,7 @@ batch over several processes."""
 
 import numpy as np
 import pytest
-from conftest import random_box, random_net, uniform
+from helpers import random_box, random_net, uniform
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
