@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from nnverify import Box, Property, verify
+from nnverify import Box, Property, Status, verify
 from nnverify.model.network import Dense, Network, ReLU
 from nnverify.search.attack import pgd
-from nnverify.search.engine import _Spec
+from nnverify.search.compiled import CompiledProperty
 from nnverify.spec import Greater
 
 
@@ -18,9 +18,9 @@ def _corner_net():
 def test_pgd_finds_a_tiny_violated_corner():
     net = _corner_net()
     prop = Property.of("corner", Box([0, 0], [1, 1]), Greater(0, 1), 2)
-    spec = _Spec(net, prop)
+    compiled = CompiledProperty.of(net, prop)
     rng = np.random.default_rng(0)
-    x, v = pgd(spec.layers, spec.groups, np.zeros(2), np.ones(2), rng)
+    x, v = pgd(compiled.layers, compiled.groups, np.zeros(2), np.ones(2), rng)
     assert v[0] <= 0 and np.all(np.diff(v) >= 0)  # sorted, most violating first
     assert prop.violates(net(x[:1]))[0]
     # uniform sampling of the same budget would almost surely miss it
@@ -32,7 +32,7 @@ def test_verify_reports_the_corner_before_bisecting():
     net = _corner_net()
     prop = Property.of("corner", Box([0, 0], [1, 1]), Greater(0, 1), 2)
     r = verify(net, prop, decide=True, timeout=10)
-    assert r.status.value == "violated" and r.boxes == 0
+    assert r.status is Status.VIOLATED and r.boxes == 0
     assert r.counterexample.input.sum() >= 1.999
 
 

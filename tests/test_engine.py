@@ -4,14 +4,15 @@ import csv
 
 import numpy as np
 import pytest
-from conftest import ACASXU, DATA, random_net, uniform
+from helpers import ACASXU, DATA, random_net, uniform
 
-from nnverify import Box, Property, Status, load_model, load_properties, verify
+from nnverify import Box, Property, Status, StopReason, load_model, load_properties, verify
 from nnverify.model.network import Dense, Network
 from nnverify.spec import Greater, InRange, NotArgmax
 from nnverify.spec.vnnlib import read_vnnlib
 
 METHODS = ["interval", "linear"]
+EXPECTED = {"sat": Status.VIOLATED, "unsat": Status.VERIFIED}  # the benchmarks' ground truth
 
 
 def identity2():
@@ -25,7 +26,7 @@ def test_diagonal_rate_is_bracketed(method):
     r = verify(identity2(), prop, method=method, precision=0.01, timeout=30)
     rate = r.violation_rate
     assert rate.lower <= 0.5 <= rate.upper and rate.gap <= 0.01
-    assert r.status is Status.VIOLATED and r.stop_reason == "precision"
+    assert r.status is Status.VIOLATED and r.stop_reason is StopReason.PRECISION
     assert rate.ci95[0] <= rate.estimate <= rate.ci95[1]
     assert abs(rate.estimate - 0.5) < 0.01
     x = r.counterexample.input
@@ -36,7 +37,7 @@ def test_verified_property_has_zero_rate():
     prop = Property.of("above", Box([1, 0], [2, 0.5]), Greater(0, 1), 2)
     r = verify(identity2(), prop)
     assert r.status is Status.VERIFIED and r.violation_rate.lower == r.violation_rate.upper == 0.0
-    assert r.counterexample is None and r.stop_reason == "decided"
+    assert r.counterexample is None and r.stop_reason is StopReason.DECIDED
 
 
 def test_whole_domain_violated():
@@ -74,10 +75,10 @@ def test_budget_leaves_a_gap_and_never_claims_safe():
     net = load_model(DATA / "test_unsat.onnx")
     (prop,) = load_properties(DATA / "test_prop.vnnlib", net)
     r = verify(net, prop, max_boxes=1, method="interval")
-    assert r.status is Status.UNKNOWN and r.stop_reason == "max_boxes"
+    assert r.status is Status.UNKNOWN and r.stop_reason is StopReason.MAX_BOXES
     assert r.violation_rate.lower == 0.0 and r.violation_rate.upper > 0.5
     r = verify(net, prop, max_depth=2, method="interval", timeout=None)
-    assert r.status is Status.UNKNOWN and r.stop_reason == "max_depth" and r.violation_rate.upper > 0
+    assert r.status is Status.UNKNOWN and r.stop_reason is StopReason.MAX_DEPTH and r.violation_rate.upper > 0
 
 
 def test_ctrl_c_returns_the_sound_partial_result():
@@ -91,7 +92,7 @@ def test_ctrl_c_returns_the_sound_partial_result():
             raise KeyboardInterrupt
 
     r = verify(net, prop, method="interval", batch_size=64, progress=progress)
-    assert r.stop_reason == "interrupted" and r.status is Status.UNKNOWN
+    assert r.stop_reason is StopReason.INTERRUPTED and r.status is Status.UNKNOWN
     v = r.volumes
     assert v["safe"] + v["violated"] + v["unknown"] >= 1 - 1e-9
     assert r.violation_rate.upper > 0
@@ -138,7 +139,7 @@ def test_vnncomp_test_benchmark_verdicts(row):
     net = load_model(DATA / row["onnx"])
     (prop,) = load_properties(DATA / row["vnnlib"], net)
     r = verify(net, prop, decide=True, timeout=60)
-    assert r.status.value == {"sat": "violated", "unsat": "verified"}[row["expected"]]
+    assert r.status is EXPECTED[row["expected"]]
 
 
 ACAS_QUICK = [  # decided in a few seconds each by crown bounds and smear splitting (about 20 s in all)
@@ -158,7 +159,7 @@ def test_acasxu_instances_give_expected_verdicts(net_id, prop_id):
     net = load_model(ACASXU / "onnx" / f"{name}.onnx")
     (prop,) = read_vnnlib(ACASXU / "vnnlib" / f"{prop_id}.vnnlib", 5, 5)
     r = verify(net, prop, decide=True, timeout=30)
-    assert r.status.value == {"sat": "violated", "unsat": "verified"}[truth[(name, prop_id)]]
+    assert r.status is EXPECTED[truth[(name, prop_id)]]
 
 
 @pytest.mark.skipif(not ACASXU.exists(), reason="../shared/benchmarks/acasxu is not present")
@@ -170,7 +171,7 @@ def test_acasxu_interval_never_gives_a_wrong_verdict():
         (prop,) = read_vnnlib(ACASXU / "vnnlib" / f"{prop_id}.vnnlib", 5, 5)
         r = verify(net, prop, method="interval", decide=True, timeout=3)
         if r.status is not Status.UNKNOWN:
-            assert r.status.value == {"sat": "violated", "unsat": "verified"}[truth[(name, prop_id)]]
+            assert r.status is EXPECTED[truth[(name, prop_id)]]
 
 
 @pytest.mark.skipif(not ACASXU.exists(), reason="../shared/benchmarks/acasxu is not present")
@@ -187,17 +188,15 @@ def test_acasxu_rate_brackets_monte_carlo():
 
 
 def test_example_policy_rate_converges_and_brackets_sampling():
-    from conftest import uniform
-
     root = DATA.parents[1] / "examples" / "tiny"
     net = load_model(root / "policy.onnx")
     props = {p.name: p for p in load_properties(root / "props.yaml", net)}
     prop = props["right_wall_never_right"]
     r = verify(net, prop, precision=1e-3, timeout=60)
     rate = r.violation_rate
-    assert r.stop_reason == "precision" and rate.gap <= 1e-3 and rate.lower > 0.1
+    assert r.stop_reason is StopReason.PRECISION and rate.gap <= 1e-3 and rate.lower > 0.1
     box = prop.domain[0]
     frac = prop.violates(net(uniform(np.random.default_rng(7), box.lower, box.upper, 200_000))).mean()
     assert rate.lower - 0.003 <= frac <= rate.upper + 0.003  # 0.003 is about 4 standard errors
     assert r.status is Status.VIOLATED
-    assert props["left_of_target_never_left"] and verify(net, props["left_of_target_never_left"]).status is Status.VERIFIED
+    assert verify(net, props["left_of_target_never_left"]).status is Status.VERIFIED

@@ -1,2 +1,10 @@
-"""The search: bisection of the input domain, falsification, bookkeeping of volumes, the exact
-check of a box (MILP) and the worker processes that bound each batch."""
+"""The search: bisection of the input domain (:mod:`~nnverify.search.engine`, the loop), in parts:
+
+* :mod:`~nnverify.search.compiled`: the property as stacked margin rows, and the sorting of boxes;
+* :mod:`~nnverify.search.falsify`: sampling and gradient attacks, each candidate confirmed soundly;
+* :mod:`~nnverify.search.bisect` and :mod:`~nnverify.search.split`: how a box is cut, and along which input;
+* :mod:`~nnverify.search.frontier` and :mod:`~nnverify.search.ledger`: the boxes waiting, and the
+  volumes decided (the violation rate, the Result);
+* :mod:`~nnverify.search.milp`: the exact check of a box; :mod:`~nnverify.search.parallel`: the worker
+  processes that bound each batch; :mod:`~nnverify.search.clock`: the time budget.
+"""

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.report.result import Result, Status, ViolationRate
+from nnverify.report.result import Result, Status, StopReason, ViolationRate
 from nnverify.spec.volume import Domain, ExactSum, uniform
 
 LEAF_SAMPLE = 4096  # leaf boxes kept for the estimate of the unknown part
@@ -25,19 +25,31 @@ class InvariantError(AssertionError):
 
 
 class Ledger:
+    """The accounts of one search over ``domain``: what was bounded, proved safe, proved violated or
+    left unknown for good; ``rng`` draws the leaves' reservoir and the estimate's points."""
+
     def __init__(self, domain: Domain, n_inputs: int, rng, keep_boxes: bool = False, complete: bool = False):
         self.domain, self.n_inputs, self.rng = domain, n_inputs, rng
         self.keep_boxes, self.complete = keep_boxes, complete
+        self.boxes = 0  # boxes bounded (or decided without bounds)
         self.safe, self.violated, self.leaves, self.exact = ExactSum(), ExactSum(), ExactSum(), ExactSum()
         self.n_leaves = 0
         self.n_violated_boxes = 0
         self.n_safe_boxes = 0
         self.floored = False  # some decided box's share was below 2^-1022 and counted as 0
-        self.exact_boxes = 0
+        self.exact_boxes = 0  # boxes given to the exact check (complete=True)
         self.sample = (np.empty((0, n_inputs)), np.empty((0, n_inputs)), np.empty(0), np.empty(0))
         self.kept = {"safe": [], "violated": [], "leaves": []}
 
     # ---- what the search reports ----
+    def add_bounded(self, n: int):
+        """``n`` more boxes bounded (the search's ``max_boxes`` budget counts these)."""
+        self.boxes += n
+
+    def add_exact_checked(self):
+        """One more box given to the exact check, whatever its answer."""
+        self.exact_boxes += 1
+
     def add_safe(self, lower, upper, exact: bool = False):
         shares = self._decided("safe", self.safe, lower, upper)
         self.n_safe_boxes += lower.shape[0]
@@ -88,12 +100,15 @@ class Ledger:
             return None
         return self._points(f_lo, f_hi, self.domain.shares(f_lo, f_hi), n)
 
-    def finish(self, prop, frontier, cex, boxes, seconds, reason, method, split, hits=None):
+    def finish(self, prop, frontier, cex, seconds, reason: StopReason, method, split, hits=None):
         """The Result; ``frontier`` holds the boxes still waiting, ``hits`` says which points of
-        :meth:`estimate_points` violate (None: no estimate)."""
+        :meth:`estimate_points` violate (None: no estimate). A search that ran out of boxes to split
+        while some stayed unknown at ``max_depth`` stopped for that reason, not as decided."""
         f_lo, f_hi = frontier
         f_share = self.domain.shares(f_lo, f_hi)
         n_unknown = f_lo.shape[0] + self.n_leaves
+        if reason is StopReason.DECIDED and self.n_leaves:
+            reason = StopReason.MAX_DEPTH
         decided = n_unknown == 0
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
@@ -128,7 +143,7 @@ class Ledger:
         if self.keep_boxes:
             regions = {k: _stack(self.kept[k], self.n_inputs) for k in ("safe", "violated")}
             regions["unknown"] = _stack(self.kept["leaves"] + [(f_lo, f_hi)], self.n_inputs)
-        result = Result(prop, status, rate, cex, boxes, seconds, reason, shares, method, split, regions)
+        result = Result(prop, status, rate, cex, self.boxes, seconds, reason, shares, method, split, regions)
         check_invariants(result, self.n_violated_boxes)
         return result
 
