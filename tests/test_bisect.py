@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nnverify.search.bisect import bisect
+from nnverify.search.split import bisect
 
 
 def test_halves_of_two_boxes_by_hand():

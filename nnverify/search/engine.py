@@ -9,7 +9,7 @@ property margins ``A y - b`` on them (the :class:`~nnverify.search.compiled.Comp
   (``< 0`` for a strict row),
 * **unknown** otherwise: the :class:`~nnverify.search.falsify.Falsifier` evaluates its centre and a
   random point (a violating point, confirmed by a sound point evaluation, is a counterexample), then it
-  is bisected (:func:`~nnverify.search.bisect.bisect`) along the dimension the split heuristic picks,
+  is bisected (:func:`~nnverify.search.split.bisect`) along the dimension the split heuristic picks,
   unless it is at ``max_depth``.
 
 A property decided without bounds (nothing unsafe, or an alternative that constrains no output) is
@@ -38,7 +38,6 @@ from nnverify.errors import OptionsError
 from nnverify.model.load import load_model
 from nnverify.model.network import Dense
 from nnverify.report.result import Result, Status, StopReason
-from nnverify.search.bisect import bisect
 from nnverify.search.clock import Clock
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.falsify import Falsifier
@@ -46,7 +45,7 @@ from nnverify.search.frontier import Frontier
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
 from nnverify.search.parallel import ParallelBound, default_jobs
-from nnverify.search.split import SPLITS, target_rows
+from nnverify.search.split import SPLITS, bisect, target_rows
 from nnverify.spec.property import Property
 from nnverify.spec.volume import Domain, midpoint, sides, union
 

@@ -1,4 +1,12 @@
-"""Split heuristics: which input dimension to bisect, for each box of a batch.
+"""Splitting boxes: which input dimension to bisect, for each box of a batch (the heuristics), and the
+bisection itself (:func:`bisect`, a pure function of the boxes).
+
+Box ``i`` is cut at the midpoint of side ``dims[i]`` into a lower and an upper half, one level deeper.
+It is a **leaf** instead (left as it is) when it is at ``max_depth`` or when that side has no float
+strictly between its ends (a side of width zero, or two adjacent floats): halving it would give a
+child equal to its parent.
+
+The heuristics:
 
 * ``widest``: the longest side, normalised by the domain's side (ties to the lowest index).
 * ``smear`` (ReluVal, Wang et al. 2018): for the margin row that blocks the proof, an interval of its
@@ -22,9 +30,12 @@ input coefficients of the margin rows' lower linear bounds), or None. Heuristics
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from nnverify.bounds.interval import interval_bounds
+from nnverify.spec.volume import midpoint
 
 
 def split_widest(layers, lower, upper, scale, rows, bounds):
@@ -87,3 +98,28 @@ SPLITS = {
     "smear": split_smear,
     "coef": split_coef,
 }
+
+
+@dataclass(frozen=True, eq=False)
+class Halves:
+    """The children of the boxes that were cut: the lower halves of the cut boxes in order, then their
+    upper halves, so child ``j`` and child ``j + k`` (``k`` boxes cut) share a parent."""
+
+    lower: np.ndarray  #: (2k, d)
+    upper: np.ndarray  #: (2k, d)
+    depth: np.ndarray  #: (2k,) the parents' depth plus one
+    leaf: np.ndarray  #: (n,) True for a box that was not cut; ``~leaf`` picks the k parents
+
+
+def bisect(lower, upper, depth, dims, max_depth: int) -> Halves:
+    """Cut each box ``[lower[i], upper[i]]`` (n, d), at depth ``depth[i]``, along side ``dims[i]``."""
+    rows = np.arange(lower.shape[0])
+    mid = midpoint(lower[rows, dims], upper[rows, dims])
+    cut = (depth < max_depth) & (mid > lower[rows, dims]) & (mid < upper[rows, dims])
+    d, m = dims[cut], mid[cut]
+    left_hi, right_lo = upper[cut].copy(), lower[cut].copy()
+    left_hi[np.arange(d.size), d] = m
+    right_lo[np.arange(d.size), d] = m
+    deeper = depth[cut] + 1
+    return Halves(np.concatenate([lower[cut], right_lo]), np.concatenate([left_hi, upper[cut]]),
+                  np.concatenate([deeper, deeper]), ~cut)
