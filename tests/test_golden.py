@@ -90,11 +90,15 @@ def _search():
         box = Box(lo.min(axis=0) - 0.5, hi.max(axis=0) + 0.5)
         prop = Property.of(f"p{case}", box, Greater(0, 1), net.n_outputs)
         for method in ("interval", "crown"):
-            opts = VerifyOptions(method=method, timeout=None, max_boxes=300, precision=0.0, jobs=1, samples=256)
+            # partial=False: the whole-box bookkeeping the golden file recorded (partial volumes change the
+            # brackets on purpose)
+            opts = VerifyOptions(method=method, timeout=None, max_boxes=300, precision=0.0, jobs=1, samples=256,
+                                 partial=False)
             res = nnverify.verify(net, prop, opts)
             r = res.violation_rate
             out[f"s{case}_{method}"] = np.array([r.lower, r.upper, r.estimate, *r.ci95, res.boxes])
-            out[f"s{case}_{method}_vol"] = np.array([res.volumes[k] for k in sorted(res.volumes)])
+            out[f"s{case}_{method}_vol"] = np.array([res.volumes[k] for k in ("safe", "unknown", "unknown_boxes",
+                                                                              "violated")])
     return out
 
 

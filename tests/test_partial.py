@@ -102,3 +102,46 @@ def test_proved_fractions_of_a_network_bracket_its_true_shares(rng):
         m = net(x) @ np.array([1.0, -1.0])
         tol = 5 * np.sqrt(0.25 / 20000)
         assert viol[i] <= np.mean(m <= 0) + tol and safe[i] <= np.mean(m > 0) + tol
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_search_with_partial_volumes_brackets_the_sampled_rate_and_closes_faster(seed):
+    """Same box budget: the partial bookkeeping's bracket still contains the sampled violation rate,
+    lies inside the whole-box one (up to rounding) and is narrower."""
+    from helpers import random_net
+
+    import nnverify
+    from nnverify.spec import Box, Greater, Property
+
+    rng = np.random.default_rng(seed)
+    net = random_net(rng, [3, 16, 16, 2])
+    prop = Property.of("p", Box(-np.ones(3), np.ones(3)), Greater(0, 1), 2)
+    x = -1 + 2 * rng.random((200_000, 3))
+    share = np.mean(prop.violates(net(x)))
+    tol = 5 * np.sqrt(0.25 / 200_000)
+    rates = {}
+    for partial in (False, True):
+        opts = nnverify.VerifyOptions(timeout=None, max_boxes=400, precision=0.0, jobs=1, batch_size=16,
+                                      partial=partial)  # batches of 16: the same boxes in both runs
+        res = nnverify.verify(net, prop, opts)
+        r = res.violation_rate
+        assert r.lower - tol <= share <= r.upper + tol
+        v = res.volumes
+        assert v["safe"] + v["violated"] + v["unknown"] == pytest.approx(1.0, abs=1e-9)
+        rates[partial] = r
+    whole, part = rates[False], rates[True]
+    assert part.gap < whole.gap or whole.gap == 0
+    assert part.lower >= whole.lower - 1e-12 and part.upper <= whole.upper + 1e-12
+
+
+def test_partial_volumes_are_off_in_decide_mode_and_for_interval_bounds():
+    from helpers import random_net
+
+    import nnverify
+    from nnverify.spec import Box, Greater, Property
+
+    net = random_net(np.random.default_rng(5), [2, 8, 2])
+    prop = Property.of("p", Box(-np.ones(2), np.ones(2)), Greater(0, 1), 2)
+    for opts in (nnverify.VerifyOptions(method="interval", max_boxes=50, jobs=1),
+                 nnverify.VerifyOptions(decide=True, max_boxes=50, jobs=1)):
+        assert "partial_safe" not in nnverify.verify(net, prop, opts).volumes

@@ -68,7 +68,6 @@ def figure_te(out: Path, plt, scene=None):
 
 def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "T1L"):
     import nnverify
-
     from nnverify.report.maps import plot_map
 
     net = nnverify.load_model(out / "policies" / "safe_ppo.onnx")

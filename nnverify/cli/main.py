@@ -261,6 +261,8 @@ def _jobs(jobs, quiet):
 @click.option("--decide", is_flag=True, help="stop at the first counterexample or the proof")
 @click.option("--complete", is_flag=True,
               help="decide boxes left at --max-depth exactly with a MILP (ReLU networks; HiGHS via cvxpy)")
+@click.option("--partial/--no-partial", default=True, show_default=True,
+              help="count the proved parts of undecided boxes (crown bounds; the bracket closes faster)")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="seed of the sampling")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
               help="processes that bound each batch, at most the cores  [default: every core on Linux, else 1]")
@@ -269,8 +271,8 @@ def _jobs(jobs, quiet):
               help="write a VNN-COMP result file (unsat, sat with the counterexample, unknown, timeout); "
                    "implies --decide")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors (use the exit code or --json)")
-def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, seed, jobs,
-          json_path, vnncomp_path, quiet):
+def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, partial, seed,
+          jobs, json_path, vnncomp_path, quiet):
     """Check every property of PROPS (.yaml, .yml or .vnnlib) on MODEL (.onnx).
 
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
@@ -281,7 +283,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     _writable(vnncomp_path, "--vnncomp-result")
     opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
                          max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
-                         complete=complete, seed=seed, jobs=_jobs(jobs, quiet)).validated()
+                         complete=complete, partial=partial, seed=seed, jobs=_jobs(jobs, quiet)).validated()
     net = nnverify.load_model(model)
     properties = nnverify.load_properties(props, net)  # loaded once: check_file takes them as they are
     progress = _Progress(not quiet)

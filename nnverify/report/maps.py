@@ -89,7 +89,8 @@ def violation_map(net, prop: Property, dims=(0, 1), fixed=None, box: int = 0,
     default the centre of the box ``box`` of the property's domain).
 
     The slice is bisected until the undecided area is below ``precision`` (default 1e-3 of the slice)
-    or the budget runs out; options as for :func:`nnverify.verify`.
+    or the budget runs out; options as for :func:`nnverify.verify` (with whole boxes only:
+    ``partial=False``).
     """
     dims, point = _slice(prop, dims, fixed, box)
     b = prop.domain[box]
@@ -101,7 +102,8 @@ def violation_map(net, prop: Property, dims=(0, 1), fixed=None, box: int = 0,
     lo[list(dims)], hi[list(dims)] = b.lower[list(dims)], b.upper[list(dims)]
     sliced = Property(prop.name, (Box(lo, hi),), prop.unsafe, prop.description)
     opts = options or VerifyOptions()
-    result = verify(net, sliced, opts, keep_boxes=True, decide=False, **overrides)
+    # a map draws whole boxes: the proved parts of undecided ones (partial volumes) cannot be drawn
+    result = verify(net, sliced, opts, keep_boxes=True, decide=False, partial=False, **overrides)
     parts = [(r_lo[:, dims], r_hi[:, dims], np.full(len(r_lo), code, dtype=np.int8))
              for kind, code in _KINDS for r_lo, r_hi in [result.regions[kind]] if len(r_lo)]
     if parts:

@@ -23,6 +23,16 @@ disjoint pieces, over its non-degenerate inputs), kept by the :class:`~nnverify.
 outward. What is left when the budget runs out (depth, boxes, time, Ctrl-C) counts on the unsafe
 side of ``upper``, never as safe. Bounds that are not finite (huge boxes) prove nothing: such a box
 stays unknown and is split.
+
+**Partial volumes** (``partial=True``, with bounds that carry affine functions: ``crown``; not in
+``decide`` mode, where only the status matters). An unknown box's affine bounds of its margins prove
+parts of it safe and parts violated (:mod:`nnverify.search.partial`). Those parts are computed for each
+child from its parent's affine bounds when the parent is cut (the functions hold on every sub-box), and
+travel with the child in the frontier (as float32 fractions, rounded down); the ledger counts them as
+pending while the child waits and takes them back, exactly, when it is popped, bounded and replaced by
+its own verdict or its own children. A box that cannot be cut keeps the larger of its inherited parts
+and the parts its own bounds prove. So the unproved part of the domain shrinks with the square of the
+boxes' widths where the affine bounds are tight, not with their widths.
 """
 
 from __future__ import annotations
@@ -33,6 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nnverify.bounds import get_method
+from nnverify.bounds.base import Bounds
 from nnverify.bounds.prior import Prior
 from nnverify.errors import OptionsError
 from nnverify.model.load import load_model
@@ -45,6 +56,7 @@ from nnverify.search.frontier import Frontier
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
 from nnverify.search.parallel import ParallelBound, default_jobs
+from nnverify.search.partial import proved_fractions
 from nnverify.search.split import SPLITS, bisect, target_rows
 from nnverify.spec.property import Property
 from nnverify.spec.volume import Domain, midpoint, sides, union
@@ -72,6 +84,7 @@ class VerifyOptions:
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.search.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
+    partial: bool = True  #: count the proved parts of undecided boxes (crown's affine bounds; nnverify.search.partial)
 
     def validated(self) -> VerifyOptions:
         """These options, once every field is checked (an OptionsError names the first bad one)."""
@@ -129,9 +142,13 @@ class _Search:
         # each waiting box carries the bounds its parent proved (nnverify.bounds.prior), within a memory budget
         self.prior = Prior(compiled.layers, net.n_inputs) if compiled.layers is not None else None
         width = self.prior.width if self.prior is not None else 0
+        # the proved parts of a waiting box, two float32 columns after its prior (see the module docstring)
+        self.partial = opts.partial and not opts.decide and compiled.layers is not None
+        self.pw = width
+        width += 2 if self.partial else 0
         cap = opts.max_frontier if width == 0 else min(opts.max_frontier, max(PRIOR_BYTES // (4 * width), 1024))
         self.frontier = Frontier(net.n_inputs, cap, width)
-        self.frontier.push(los, his, 0, None if self.prior is None else self.prior.root(los.shape[0]))
+        self.frontier.push(los, his, 0, None if self.prior is None else self.extra(self.prior.root(los.shape[0])))
         self.box_bytes = _box_bytes(compiled.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width
         self.clock = Clock.started(opts.timeout)
         self.falsifier = Falsifier(net, prop, compiled, (los, his), rng, self.clock)
@@ -163,8 +180,12 @@ class _Search:
                 if self.progress is not None:
                     self.progress(1.0 - self.ledger.unknown_share(), self.ledger.boxes, self.clock.elapsed())
         except KeyboardInterrupt:
-            if inflight is not None:  # counted as unknown again: conservative even if half committed
-                self.frontier.push(*inflight)
+            if inflight is not None:  # counted as unknown again, without parts: conservative even if half committed
+                lower, upper, depth, extra = inflight
+                if self.partial:
+                    extra = extra.copy()
+                    extra[:, self.pw:] = 0
+                self.frontier.push(lower, upper, depth, extra)
             return StopReason.INTERRUPTED
         return reason
 
@@ -173,7 +194,7 @@ class _Search:
         o = self.opts
         if not len(self.frontier) or (o.decide and self.falsifier.cex is not None):
             return StopReason.DECIDED
-        if not o.decide and o.precision > 0 and self.ledger.unknown_share() <= o.precision:
+        if not o.decide and o.precision > 0 and self.ledger.gap() <= o.precision:
             return StopReason.PRECISION
         if self.clock.expired():
             return StopReason.TIMEOUT
@@ -208,9 +229,24 @@ class _Search:
             self.falsifier.confirm(midpoint(lower[:1], upper[:1]))
             self.ledger.add_violated(lower, upper)
 
-    def step(self, lower, upper, depth, known):
+    def extra(self, prior_rows, fractions=None):
+        """A frontier row: the packed prior, then (``partial``) the proved fractions, rounded down to
+        float32."""
+        if not self.partial:
+            return prior_rows
+        if fractions is None:
+            fractions = np.zeros((prior_rows.shape[0], 2))
+        f32 = fractions.astype(np.float32)
+        f32 = np.where(f32 > fractions, np.nextafter(f32, np.float32(0)), f32)
+        return np.concatenate([prior_rows, f32], axis=1)
+
+    def step(self, lower, upper, depth, extra):
         """One round on a batch: bound, classify, falsify and split the unknown boxes, commit."""
         self.ledger.add_bounded(lower.shape[0])
+        known, parts = extra[:, :self.pw], None
+        if self.partial:
+            parts = extra[:, self.pw:].astype(np.float64)
+            self.ledger.drop_pending(lower, upper, parts)  # replaced by this round's verdicts
         # in decide mode only proofs of safety need tight bounds: a violation is decided by a point
         bounds = self.bound(self.compiled.layers, lower, upper, keep=True, upper_needed=not self.opts.decide,
                             prior=self.prior.unpack(known))
@@ -220,14 +256,17 @@ class _Search:
             self.falsifier.confirm(midpoint(lower[violated][:1], upper[violated][:1]))
         children = None
         if unknown.any():
-            children = self.split(lower[unknown], upper[unknown], depth[unknown], bounds, unknown)
+            children = self.split(lower[unknown], upper[unknown], depth[unknown], bounds, unknown,
+                                  None if parts is None else parts[unknown])
         # commit
         if children is not None:
             self.frontier.push(*children)
+            if self.partial:
+                self.ledger.add_pending(children[0], children[1], children[3][:, self.pw:].astype(np.float64))
         self.ledger.add_safe(lower[safe], upper[safe])
         self.ledger.add_violated(lower[violated], upper[violated])
 
-    def split(self, lower, upper, depth, bounds, unknown):
+    def split(self, lower, upper, depth, bounds, unknown, parts=None):
         """The unknown boxes of a round, falsified, then cut in two along the dimension the heuristic
         picks (``bounds`` are the whole batch's, ``unknown`` its mask); the boxes that cannot be cut are
         settled. The children, with the bounds they inherit, or None."""
@@ -238,15 +277,36 @@ class _Search:
         dims = self.heuristic(self.compiled.layers, lower, upper, self.scale, targets, bounds)
         halves = bisect(lower, upper, depth, dims, self.opts.max_depth)
         if halves.leaf.any():
-            self.settle(lower, upper, bounds, halves.leaf)
+            self.settle(lower, upper, bounds, halves.leaf, parts)
         if halves.leaf.all():
             return None
-        handed = self.prior.pack(bounds.select(~halves.leaf).pre)
-        return halves.lower, halves.upper, halves.depth, np.concatenate([handed, handed])
+        parents = bounds.select(~halves.leaf)
+        handed = self.prior.pack(parents.pre)
+        fractions = None
+        if self.partial and parents.affine_lower is not None:  # the parents' affine bounds hold on each half
+            both = Bounds.concat([parents, parents])
+            fractions = self.proved_parts(both, halves.lower, halves.upper)
+        return halves.lower, halves.upper, halves.depth, self.extra(np.concatenate([handed, handed]), fractions)
 
-    def settle(self, lower, upper, bounds, leaf):
+    def proved_parts(self, bounds, lower, upper):
+        """(n, 2): the fractions of the boxes proved safe and violated by ``bounds``' affine functions;
+        where a part is proved violated and no counterexample is known yet, the corners of the box that
+        minimise each upper affine bound are tried (one of them lies in the part, for a one-row
+        alternative)."""
+        safe, violated = proved_fractions(bounds.affine_lower, bounds.affine_upper, self.compiled.groups,
+                                          lower, upper)
+        if self.falsifier.cex is None and bounds.affine_upper is not None and np.any(violated > 0):
+            i = np.nonzero(violated > 0)[0][:8]
+            coef = bounds.affine_upper[0][i]  # (k, rows, d)
+            corners = np.where(coef > 0, lower[i][:, None, :], upper[i][:, None, :])
+            self.falsifier.confirm(corners.reshape(-1, lower.shape[1]))
+        return np.stack([safe, violated], axis=1)
+
+    def settle(self, lower, upper, bounds, leaf, parts=None):
         """The boxes ``leaf`` picks, which cannot be cut: a single point is decided exactly (where the
-        network allows), the others go to the exact check with ``complete`` or stay unknown for good."""
+        network allows), the others go to the exact check with ``complete`` or stay unknown for good,
+        with the parts of them proved (the larger of what they inherited and what their own bounds
+        prove)."""
         if self.falsifier.exact_ok:
             point = leaf & np.all(lower == upper, axis=1)
             if point.any():
@@ -258,11 +318,17 @@ class _Search:
         if not leaf.any():
             return
         if self.opts.complete:
-            self.decide_exactly(lower[leaf], upper[leaf], bounds.select(leaf))
+            self.decide_exactly(lower[leaf], upper[leaf], bounds.select(leaf), None if parts is None else parts[leaf])
         else:
-            self.ledger.add_leaves(lower[leaf], upper[leaf])
+            self.leaves(lower[leaf], upper[leaf], bounds.select(leaf), None if parts is None else parts[leaf])
 
-    def decide_exactly(self, lower, upper, bounds):
+    def leaves(self, lower, upper, bounds, parts):
+        """Boxes unknown for good, with their proved parts (``partial``)."""
+        self.ledger.add_leaves(lower, upper)
+        if self.partial and parts is not None and bounds.affine_lower is not None:
+            self.ledger.add_parts(lower, upper, np.maximum(parts, self.proved_parts(bounds, lower, upper)))
+
+    def decide_exactly(self, lower, upper, bounds, parts=None):
         """Boxes that cannot be cut, given to the MILP of :mod:`nnverify.search.milp`: a box it proves safe
         counts as safe; a box in which it finds a counterexample (confirmed here) stays unknown in
         volume (it contains a violation, not only violations), and so does any other."""
@@ -284,7 +350,7 @@ class _Search:
                 self.falsifier.confirm(x[None, :])
             left.append(i)
         if left:
-            self.ledger.add_leaves(lower[left], upper[left])
+            self.leaves(lower[left], upper[left], bounds.select(left), None if parts is None else parts[left])
 
 
 def _box_bytes(layers, d, method):

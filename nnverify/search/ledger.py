@@ -12,6 +12,8 @@ is the one way to hold every box.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from nnverify.report.result import Result, Status, StopReason, ViolationRate
@@ -40,6 +42,14 @@ class Ledger:
         self.exact_boxes = 0  # boxes given to the exact check (complete=True)
         self.sample = (np.empty((0, n_inputs)), np.empty((0, n_inputs)), np.empty(0), np.empty(0))
         self.kept = {"safe": [], "violated": [], "leaves": []}
+        # proved parts of undecided boxes (nnverify.search.partial): of the boxes waiting in the
+        # frontier (pending: added when a box is pushed, taken back when it is popped) and of the
+        # leaves (for good); the proved totals hold every proof, whole boxes and parts, summed exactly
+        self.pending = {"safe": ExactSum(), "violated": ExactSum()}
+        self.parts = {"safe": ExactSum(), "violated": ExactSum()}
+        self.proved = {"safe": ExactSum(), "violated": ExactSum()}
+        self.credited = False  # some part was ever credited
+        self.n_partly_violated = 0  # boxes with a part proved violated
 
     # ---- what the search reports ----
     def add_bounded(self, n: int):
@@ -65,6 +75,7 @@ class Ledger:
             return None
         shares = self.domain.shares(lower, upper)
         total.add_all(shares)
+        self.proved[kind].add_all(shares)
         self.floored |= bool(np.any(shares == 0))
         if self.keep_boxes:
             self.kept[kind].append((lower, upper))
@@ -87,9 +98,52 @@ class Ledger:
             lo, hi, sh, ky = lo[top], hi[top], sh[top], ky[top]
         self.sample = (lo, hi, sh, ky)
 
+    # ---- proved parts of undecided boxes ----
+    def _part_shares(self, lower, upper, fractions):
+        """Per box and side, its share of the domain times the fraction proved, rounded down."""
+        shares = self.domain.shares(lower, upper)[:, None]
+        return np.where(fractions > 0, np.nextafter(shares * fractions, 0.0), 0.0)
+
+    def add_pending(self, lower, upper, fractions):
+        """Boxes pushed to the frontier with the fractions (n, 2: safe, violated) of them proved."""
+        if lower.shape[0] == 0 or not np.any(fractions > 0):
+            return
+        parts = self._part_shares(lower, upper, fractions)
+        for j, side in enumerate(("safe", "violated")):
+            self.pending[side].add_all(parts[:, j])
+            self.proved[side].add_all(parts[:, j])
+        self.credited = True
+        self.n_partly_violated += int(np.count_nonzero(fractions[:, 1] > 0))
+
+    def drop_pending(self, lower, upper, fractions):
+        """Boxes popped from the frontier: their parts are taken back, exactly (the same values)."""
+        if lower.shape[0] == 0 or not np.any(fractions > 0):
+            return
+        parts = self._part_shares(lower, upper, fractions)
+        for j, side in enumerate(("safe", "violated")):
+            self.pending[side].add_all(-parts[:, j])
+            self.proved[side].add_all(-parts[:, j])
+
+    def add_parts(self, lower, upper, fractions):
+        """Leaves (unknown for good) with the fractions (n, 2) of them proved safe and violated."""
+        if lower.shape[0] == 0 or not np.any(fractions > 0):
+            return
+        parts = self._part_shares(lower, upper, fractions)
+        for j, side in enumerate(("safe", "violated")):
+            self.parts[side].add_all(parts[:, j])
+            self.proved[side].add_all(parts[:, j])
+        self.credited = True
+        self.n_partly_violated += int(np.count_nonzero(fractions[:, 1] > 0))
+
     def unknown_share(self) -> float:
-        """About how much of the domain is neither proved safe nor violated (for the stop rule)."""
-        return max(1.0 - (self.safe.value + self.violated.value) / self.domain.total, 0.0)
+        """About how much of the domain is neither proved safe nor violated (for progress)."""
+        proved = self.proved["safe"].value + self.proved["violated"].value
+        return max(1.0 - proved / self.domain.total, 0.0)
+
+    def gap(self) -> float:
+        """``upper - lower`` of the rates as they stand (for the precision stop rule)."""
+        lower, upper = self.domain.rates(self.proved["violated"].value, self.proved["safe"].value)
+        return upper - lower
 
     # ---- the result ----
     def estimate_points(self, frontier, n):
@@ -113,12 +167,18 @@ class Ledger:
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
         else:  # V / (V + S) only when no decided share was floored to 0
-            lower, upper = self.domain.rates(self.violated.value, self.safe.value, decided and not self.floored)
+            lower, upper = self.domain.rates(self.proved["violated"].value, self.proved["safe"].value,
+                                             decided and not self.floored)
         estimate, ci = lower, (lower, upper)
         if n_unknown and hits is not None and hits.size:
-            gap = upper - lower
             p, (p_lo, p_hi) = hits.mean(), _wilson(int(hits.sum()), hits.size)
-            estimate, ci = lower + gap * p, (lower + gap * p_lo, lower + gap * p_hi)
+            if not self.credited:
+                gap = upper - lower
+                estimate, ci = lower + gap * p, (lower + gap * p_lo, lower + gap * p_hi)
+            else:  # the samples are uniform over the undecided boxes, their proved parts included
+                base = self.violated.value / self.domain.total
+                span = (self.leaves.value + math.fsum(f_share.tolist())) / self.domain.total
+                estimate, ci = base + span * p, (base + span * p_lo, base + span * p_hi)
         elif n_unknown == 0:
             ci = (lower, lower)
         if cex is not None:
@@ -137,6 +197,12 @@ class Ledger:
         unknown.add_all(f_share)
         shares = {"safe": self.safe.value / total, "violated": self.violated.value / total,
                   "unknown": unknown.value / total, "unknown_boxes": int(n_unknown)}
+        if self.credited:  # the proved parts of undecided boxes, included in safe and violated
+            for side in ("safe", "violated"):
+                part = (self.parts[side].value + self.pending[side].value) / total
+                shares[f"partial_{side}"] = part
+                shares[side] = self.proved[side].value / total
+            shares["unknown"] = max(unknown.value / total - shares["partial_safe"] - shares["partial_violated"], 0.0)
         if self.complete:
             shares.update(exact_safe=self.exact.value / total, exact_boxes=self.exact_boxes)
         regions = None
@@ -144,7 +210,7 @@ class Ledger:
             regions = {k: _stack(self.kept[k], self.n_inputs) for k in ("safe", "violated")}
             regions["unknown"] = _stack(self.kept["leaves"] + [(f_lo, f_hi)], self.n_inputs)
         result = Result(prop, status, rate, cex, self.boxes, seconds, reason, shares, method, split, regions)
-        check_invariants(result, self.n_violated_boxes)
+        check_invariants(result, self.n_violated_boxes + self.n_partly_violated)
         return result
 
     def _points(self, f_lo, f_hi, f_share, n):

@@ -1,0 +1,125 @@
+"""How fast the violation-rate bracket closes: gap (upper - lower) against time, with and without the
+partial volumes of undecided boxes (issue 12), each bracket checked against a Monte Carlo share.
+
+    python benchmarks/violation_rate.py                 # every case, 5 and 10 s budgets
+    python benchmarks/violation_rate.py --times 5,10,20 --only tanh
+    python benchmarks/violation_rate.py --jobs 1
+
+Cases:
+
+* ``safe_ppo T1L`` / ``unsafe_ppo T1L``: the retraction study's committed policies (8 -> 64 -> 64 -> 9 ReLU)
+  and their property T1L (examples/retraction/results/);
+* ``tanh 50%`` / ``tanh 0.5%``: a random network of the paper's released shape (8 -> 128 -> 128 -> 3, ReLU
+  hidden layers, tanh outputs; one input fixed), threshold properties ``y_0 <= t`` over the other seven,
+  ``t`` chosen so that they fail on about 50 % and 0.5 % of the box;
+* ``acas 2_7 p2`` / ``acas 4_5 p2``: ACAS Xu property 2 (needs ../shared/benchmarks/acasxu/).
+
+For each case and budget it prints the bracket of the whole-box bookkeeping and of the partial one
+side by side (measured in the same run, one after the other), the gap ratio, and whether each bracket
+contains the Monte Carlo share (10^6 uniform samples; within 4 standard errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import nnverify  # noqa: E402
+from nnverify.model.network import Dense, Network, ReLU, Tanh  # noqa: E402
+from nnverify.spec import Box, InRange, Property  # noqa: E402
+from nnverify.spec.vnnlib import read_vnnlib  # noqa: E402
+
+RETRACTION = ROOT / "examples" / "retraction" / "results"
+ACASXU = ROOT.parent / "shared" / "benchmarks" / "acasxu"
+
+
+def paper_shaped(seed=0) -> Network:
+    """8 -> 128 -> 128 -> 3, ReLU hidden layers and tanh outputs, random weights of variance 1 / fan-in."""
+    rng = np.random.default_rng(seed)
+    sizes = [8, 128, 128, 3]
+    layers = []
+    for k, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(Dense(rng.normal(size=(b, a)) * np.sqrt(1.0 / a), rng.normal(size=b) * 0.1))
+        layers.append(ReLU() if k < len(sizes) - 2 else Tanh())
+    return Network(tuple(layers))
+
+
+def cases():
+    out = []
+    for policy in ("safe_ppo", "unsafe_ppo"):
+        path = RETRACTION / "policies" / f"{policy}.onnx"
+        if path.exists():
+            net = nnverify.load_model(path)
+            props = {p.name: p for p in nnverify.load_properties(RETRACTION / "properties.yaml", net)}
+            out.append((f"{policy} T1L", net, props["T1L"]))
+    net = paper_shaped()
+    lo, hi = -np.ones(8), np.ones(8)
+    lo[0] = hi[0] = 1.0  # one input fixed, as the paper's phase flag
+    box = Box(lo, hi)
+    # thresholds at the quantiles of y_0 that make the violating share (y_0 > t) 50 % and 0.5 %
+    x = lo + np.random.default_rng(2).random((100_000, 8)) * (hi - lo)
+    y0 = net(x)[:, 0]
+    for name, q in (("tanh 50%", 0.5), ("tanh 0.5%", 0.995)):
+        t = float(np.quantile(y0, q))
+        out.append((name, net, Property.of(name, box, InRange(0, hi=t), 3)))
+    for tag in ("2_7", "4_5"):
+        onnx = ACASXU / "onnx" / f"ACASXU_run2a_{tag}_batch_2000.onnx"
+        if onnx.exists():
+            anet = nnverify.load_model(onnx)
+            prop = read_vnnlib(ACASXU / "vnnlib" / "prop_2.vnnlib", anet.n_inputs, anet.n_outputs)[0]
+            out.append((f"acas {tag} p2", anet, prop))
+    return out
+
+
+def monte_carlo(net, prop, n=1_000_000, seed=1):
+    """The share of the domain where the property fails, from n uniform samples (one box domains)."""
+    rng = np.random.default_rng(seed)
+    box = prop.domain[0]
+    hits = 0
+    for s in range(0, n, 100_000):
+        x = box.lower + rng.random((min(100_000, n - s), box.dim)) * (box.upper - box.lower)
+        hits += int(prop.violates(net(x)).sum())
+    p = hits / n
+    return p, np.sqrt(max(p * (1 - p), 1.0 / n) / n)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--times", default="5,10", help="comma-separated time budgets in seconds")
+    ap.add_argument("--only", default="", help="run the cases whose name contains this")
+    ap.add_argument("--jobs", type=int, default=None)
+    a = ap.parse_args(argv)
+    times = [float(t) for t in a.times.split(",")]
+    print(f"{'case':<16} {'MC share':>18} {'s':>4}  {'whole boxes [lower, upper] gap':<40} "
+          f"{'partial [lower, upper] gap':<40} ratio")
+    ratios = []
+    for name, net, prop in cases():
+        if a.only not in name:
+            continue
+        p, se = monte_carlo(net, prop)
+        for t in times:
+            row = []
+            for partial in (False, True):
+                opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=partial)
+                r = nnverify.verify(net, prop, opts).violation_rate
+                ok = r.lower - 4 * se <= p <= r.upper + 4 * se
+                row.append((r, ok))
+            (w, wok), (q, qok) = row
+            ratio = w.gap / q.gap if q.gap > 0 else float("inf")
+            ratios.append(ratio)
+            print(f"{name:<16} {p:>10.5f} ±{4 * se:.5f} {t:>4.0f}  "
+                  f"[{w.lower:.5f}, {w.upper:.5f}] {w.gap:.5f} {'ok' if wok else 'MISS':<4}     "
+                  f"[{q.lower:.5f}, {q.upper:.5f}] {q.gap:.5f} {'ok' if qok else 'MISS':<4}     {ratio:.1f}x",
+                  flush=True)
+    if ratios:
+        print(f"gap ratio whole / partial: median {np.median(ratios):.1f}x over {len(ratios)} runs")
+
+
+if __name__ == "__main__":
+    main()
