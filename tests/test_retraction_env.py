@@ -62,7 +62,9 @@ def test_collision_labels_and_penalty():
 def test_unknown_limit_name():
     with pytest.raises(ValueError, match="unknown limits"):
         RetractionEnv(1, penalised=("T9X",))
-    assert len(LIMITS) == 11
+    # the limits are the paper's Table II columns, in its order (Θ2 has no right-hand limit)
+    assert LIMITS == ("T1L", "T1R", "T2L", "T3L", "T3R", "T4L", "T4R", "T5L", "T5R", "T6L", "T6R")
+    RetractionEnv(1, penalised=LIMITS)  # each of them is accepted
 
 
 def test_tumour_exposure_depends_on_lift_and_grasp_point():

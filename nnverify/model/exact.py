@@ -14,7 +14,7 @@ from fractions import Fraction
 
 from nnverify.model.layers import Dense, LeakyReLU, ReLU
 
-MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (about 4 us per parameter and point)
+MAX_PARAMS = 200_000  # larger networks are not evaluated exactly (its cost grows with the parameters)
 CONFIRM_PARAMS = 20_000  # up to this size every counterexample is also confirmed exactly
 
 
