@@ -160,8 +160,10 @@ class _Search:
             pts = self.ledger.estimate_points(self.frontier.arrays(), self.opts.samples)
             # a violating sample is a counterexample too, once confirmed
             hits = None if pts is None else self.falsifier.evaluate(pts, self.clock.deadline(0.05, least=0.25))
-            return self.ledger.finish(self.prop, self.frontier.arrays(), self.falsifier.cex, self.clock.elapsed(),
-                                      reason, self.opts.method, self.opts.split, hits)
+            waiting = self.frontier.arrays(extra=True)
+            parts = waiting[2][:, self.pw:].astype(np.float64) if self.partial else None
+            return self.ledger.finish(self.prop, waiting[:2], self.falsifier.cex, self.clock.elapsed(),
+                                      reason, self.opts.method, self.opts.split, hits, parts)
 
     def search(self) -> StopReason:
         """Falsify, then take a batch and step until a stop rule holds; why the search stopped."""

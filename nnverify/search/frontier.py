@@ -54,9 +54,12 @@ class Frontier:
                     np.empty((0, self.extra)))
         return np.concatenate(los), np.concatenate(his), np.concatenate(deps), np.concatenate(exs)
 
-    def arrays(self):
-        """Every box still in the frontier (for the final accounting)."""
+    def arrays(self, extra: bool = False):
+        """Every box still in the frontier (for the final accounting): ``(lower, upper)``, and with
+        ``extra`` their extra rows too."""
         chunks = [c for cs in self.buckets.values() for c in cs]
         if not chunks:
-            return np.empty((0, self.dim)), np.empty((0, self.dim))
-        return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
+            empty = (np.empty((0, self.dim)), np.empty((0, self.dim)))
+            return empty + ((np.empty((0, self.extra)),) if extra else ())
+        out = np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
+        return out + ((np.concatenate([c[2] for c in chunks]),) if extra else ())

@@ -44,7 +44,9 @@ class Ledger:
         self.kept = {"safe": [], "violated": [], "leaves": []}
         # proved parts of undecided boxes (nnverify.search.partial): of the boxes waiting in the
         # frontier (pending: added when a box is pushed, taken back when it is popped) and of the
-        # leaves (for good); the proved totals hold every proof, whole boxes and parts, summed exactly
+        # leaves (for good); the proved totals hold every proof, whole boxes and parts. The pending
+        # sums are running ones (batch sums rounded once, added and taken back): they serve the stop
+        # rule and progress only; the Result recounts the parts of the boxes still waiting.
         self.pending = {"safe": ExactSum(), "violated": ExactSum()}
         self.parts = {"safe": ExactSum(), "violated": ExactSum()}
         self.proved = {"safe": ExactSum(), "violated": ExactSum()}
@@ -154,11 +156,29 @@ class Ledger:
             return None
         return self._points(f_lo, f_hi, self.domain.shares(f_lo, f_hi), n)
 
-    def finish(self, prop, frontier, cex, seconds, reason: StopReason, method, split, hits=None):
-        """The Result; ``frontier`` holds the boxes still waiting, ``hits`` says which points of
+    def _proved_totals(self, f_lo, f_hi, parts):
+        """The shares proved (violated, safe) for the Result: whole boxes, the leaves' parts and the
+        parts of the boxes still waiting (``parts``, their stored fractions), every term non-negative
+        and summed exactly (no running sum that was added to and taken from)."""
+        totals = []
+        pending = None if parts is None or not self.credited else self._part_shares(f_lo, f_hi, parts)
+        for j, side in enumerate(("violated", "safe")):
+            whole = self.violated if side == "violated" else self.safe
+            total = ExactSum()
+            for v in whole.partials + self.parts[side].partials:
+                total.add(v)
+            if pending is not None:
+                total.add_all(pending[:, 1 - j])  # pending columns: safe, violated
+            totals.append(total.value)
+        return totals
+
+    def finish(self, prop, frontier, cex, seconds, reason: StopReason, method, split, hits=None, parts=None):
+        """The Result; ``frontier`` holds the boxes still waiting and ``parts`` the fractions of them
+        proved (safe, violated; None without partial volumes), ``hits`` says which points of
         :meth:`estimate_points` violate (None: no estimate). A search that ran out of boxes to split
         while some stayed unknown at ``max_depth`` stopped for that reason, not as decided."""
         f_lo, f_hi = frontier
+        proved_v, proved_s = self._proved_totals(f_lo, f_hi, parts)
         f_share = self.domain.shares(f_lo, f_hi)
         n_unknown = f_lo.shape[0] + self.n_leaves
         if reason is StopReason.DECIDED and self.n_leaves:
@@ -167,8 +187,7 @@ class Ledger:
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
         else:  # V / (V + S) only when no decided share was floored to 0
-            lower, upper = self.domain.rates(self.proved["violated"].value, self.proved["safe"].value,
-                                             decided and not self.floored)
+            lower, upper = self.domain.rates(proved_v, proved_s, decided and not self.floored)
         estimate, ci = lower, (lower, upper)
         if n_unknown and hits is not None and hits.size:
             p, (p_lo, p_hi) = hits.mean(), _wilson(int(hits.sum()), hits.size)
@@ -198,10 +217,10 @@ class Ledger:
         shares = {"safe": self.safe.value / total, "violated": self.violated.value / total,
                   "unknown": unknown.value / total, "unknown_boxes": int(n_unknown)}
         if self.credited:  # the proved parts of undecided boxes, included in safe and violated
-            for side in ("safe", "violated"):
-                part = (self.parts[side].value + self.pending[side].value) / total
-                shares[f"partial_{side}"] = part
-                shares[side] = self.proved[side].value / total
+            for side, proved in (("safe", proved_s), ("violated", proved_v)):
+                whole = (self.safe if side == "safe" else self.violated).value
+                shares[f"partial_{side}"] = max(proved - whole, 0.0) / total
+                shares[side] = proved / total
             shares["unknown"] = max(unknown.value / total - shares["partial_safe"] - shares["partial_violated"], 0.0)
         if self.complete:
             shares.update(exact_safe=self.exact.value / total, exact_boxes=self.exact_boxes)
