@@ -141,3 +141,14 @@ def test_verify_runs_inside_a_multiprocessing_pool_worker():
     with multiprocessing.get_context("fork").Pool(1) as pool:
         (lower,) = pool.map(_verify_in_pool_worker, [0])
     assert lower == pytest.approx(0.25, abs=2e-3)  # y0 <= y1 where x0 <= x1: a quarter of the box
+
+
+def test_frontier_orders_by_key_and_returns_the_real_depth():
+    """With partial volumes a box is keyed deeper than it is (its unproved part is small): it comes
+    out after shallower keys, with its own depth."""
+    f = Frontier(1, cap=100)
+    lo = np.arange(4.0)[:, None]
+    f.push(lo, lo + 1, np.array([1, 1, 1, 1]), key=np.array([5, 1, 3, 1]))
+    got_lo, _, depth, _ = f.pop(3)
+    assert sorted(got_lo[:, 0].tolist()) == [1.0, 2.0, 3.0] and list(depth) == [1, 1, 1]
+    assert f.pop(3)[0][:, 0].tolist() == [0.0]

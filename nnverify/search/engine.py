@@ -262,9 +262,13 @@ class _Search:
                                   None if parts is None else parts[unknown])
         # commit
         if children is not None:
-            self.frontier.push(*children)
+            key = None
             if self.partial:
-                self.ledger.add_pending(children[0], children[1], children[3][:, self.pw:].astype(np.float64))
+                fractions = children[3][:, self.pw:].astype(np.float64)
+                key = children[2] + _levels(1.0 - fractions.sum(axis=1))
+            self.frontier.push(*children, key=key)
+            if self.partial:
+                self.ledger.add_pending(children[0], children[1], fractions)
         self.ledger.add_safe(lower[safe], upper[safe])
         self.ledger.add_violated(lower[violated], upper[violated])
 
@@ -353,6 +357,14 @@ class _Search:
             left.append(i)
         if left:
             self.leaves(lower[left], upper[left], bounds.select(left), None if parts is None else parts[left])
+
+
+def _levels(unproved, most: int = 16):
+    """How many levels deeper a box weighs in the unknown volume when only the fraction ``unproved`` of
+    it is unproved: ``log2(1 / unproved)``, rounded down, at most ``most`` (the frontier's order only)."""
+    with np.errstate(divide="ignore"):
+        levels = np.floor(-np.log2(np.clip(unproved, 2.0**-most, 1.0)))
+    return levels.astype(np.int64)
 
 
 def _box_bytes(layers, d, method):

@@ -13,40 +13,46 @@ import numpy as np
 
 class Frontier:
     """Boxes waiting to be bounded; each may carry a row of ``extra`` values (``extra`` columns; the
-    engine keeps there the bounds its parent box proved, see :mod:`nnverify.bounds.prior`)."""
+    engine keeps there the bounds its parent box proved, see :mod:`nnverify.bounds.prior`).
+
+    Boxes are bucketed by a ``key``, their depth unless the engine gives another: a box whose unproved
+    part is a fraction ``f`` of it weighs in the unknown volume what a box ``log2(1 / f)`` levels
+    deeper does, so the engine keys it that much deeper (partial volumes) and it waits behind the boxes
+    with more left to prove."""
 
     def __init__(self, dim: int, cap: int, extra: int = 0):
         self.dim, self.cap, self.extra = dim, cap, extra
-        self.buckets = {}  # depth -> list of (lower, upper, extra) chunks
+        self.buckets = {}  # key -> list of (lower, upper, depth, extra) chunks
         self.size = 0
 
     def __len__(self):
         return self.size
 
-    def push(self, lower, upper, depth, extra=None):
+    def push(self, lower, upper, depth, extra=None, key=None):
         if extra is None:
             extra = np.empty((lower.shape[0], 0))
         depth = np.broadcast_to(np.asarray(depth), (lower.shape[0],))
-        for d in np.unique(depth):
-            m = depth == d
-            chunk = (lower, upper, extra) if m.all() else (lower[m], upper[m], extra[m])
-            self.buckets.setdefault(int(d), []).append(chunk)
+        key = depth if key is None else np.broadcast_to(np.asarray(key), (lower.shape[0],))
+        for k in np.unique(key):
+            m = key == k
+            chunk = (lower, upper, depth, extra) if m.all() else (lower[m], upper[m], depth[m], extra[m])
+            self.buckets.setdefault(int(k), []).append(chunk)
             self.size += chunk[0].shape[0]
 
     def pop(self, n: int):
         """Up to ``n`` boxes, as (lower, upper, depth, extra)."""
         los, his, exs, deps, got = [], [], [], [], 0
         while got < n and self.buckets:
-            d = max(self.buckets) if self.size > self.cap else min(self.buckets)
-            chunks = self.buckets[d]
-            lo, hi, ex = chunks.pop()
+            k = max(self.buckets) if self.size > self.cap else min(self.buckets)
+            chunks = self.buckets[k]
+            lo, hi, dp, ex = chunks.pop()
             if not chunks:
-                del self.buckets[d]
+                del self.buckets[k]
             take = min(n - got, lo.shape[0])
             if take < lo.shape[0]:
-                self.buckets.setdefault(d, []).append((lo[take:], hi[take:], ex[take:]))
-                lo, hi, ex = lo[:take], hi[:take], ex[:take]
-            los.append(lo), his.append(hi), exs.append(ex), deps.append(np.full(take, d))
+                self.buckets.setdefault(k, []).append((lo[take:], hi[take:], dp[take:], ex[take:]))
+                lo, hi, dp, ex = lo[:take], hi[:take], dp[:take], ex[:take]
+            los.append(lo), his.append(hi), exs.append(ex), deps.append(dp)
             got += take
             self.size -= take
         if not los:
@@ -62,4 +68,4 @@ class Frontier:
             empty = (np.empty((0, self.dim)), np.empty((0, self.dim)))
             return empty + ((np.empty((0, self.extra)),) if extra else ())
         out = np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
-        return out + ((np.concatenate([c[2] for c in chunks]),) if extra else ())
+        return out + ((np.concatenate([c[3] for c in chunks]),) if extra else ())
