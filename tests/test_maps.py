@@ -71,13 +71,19 @@ def test_map_rejects_bad_slices():
         violation_map(net, prop, dims=(0, 1, 2))
 
 
-def test_map_command_writes_an_image(tmp_path):
-    pytest.importorskip("matplotlib")
+def _identity_files(tmp_path):
+    """An ONNX identity on two inputs and a property file with one property, ``half``: y0 > y1."""
     W = np.eye(2, dtype=np.float32)
     model = onnx_model(tmp_path / "id.onnx", [helper.make_node("MatMul", ["x", "W"], ["y"])], {"W": W}, [1, 2])
     props = tmp_path / "p.yaml"
     props.write_text("input_names: [a, b]\nproperties:\n  - name: half\n    inputs: [[0, 1], [0, 1]]\n"
                      "    output: {greater: {output: 0, than: 1}}\n")
+    return model, props
+
+
+def test_map_command_writes_an_image(tmp_path):
+    pytest.importorskip("matplotlib")
+    model, props = _identity_files(tmp_path)
     out = tmp_path / "map.png"
     r = CliRunner().invoke(main, ["map", str(model), str(props), "--x", "a", "--y", "1", "-o", str(out)])
     assert r.exit_code == 0, r.output
@@ -98,11 +104,7 @@ def test_map_command_reads_the_property_file_once(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
     import nnverify.spec.yaml_file as yaml_file
 
-    W = np.eye(2, dtype=np.float32)
-    model = onnx_model(tmp_path / "id.onnx", [helper.make_node("MatMul", ["x", "W"], ["y"])], {"W": W}, [1, 2])
-    props = tmp_path / "p.yaml"
-    props.write_text("input_names: [a, b]\nproperties:\n  - name: half\n    inputs: [[0, 1], [0, 1]]\n"
-                     "    output: {greater: {output: 0, than: 1}}\n")
+    model, props = _identity_files(tmp_path)
     reads, real = [], yaml_file.load_yaml
     monkeypatch.setattr(yaml_file, "load_yaml", lambda path: reads.append(path) or real(path))
     out = tmp_path / "map.svg"

@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def _outward(x, direction):
+def to_float32(x, direction):
+    """``x`` as float32, each value rounded down (``direction < 0``) or up (``direction > 0``)."""
     with np.errstate(over="ignore"):  # beyond float32's range: +-inf, then stepped back if on the wrong side
         y = x.astype(np.float32)
     wrong = y > x if direction < 0 else y < x
@@ -46,8 +47,8 @@ class Prior:
         """``pre`` (the bounds entering each layer, as the bound methods keep them) as rows."""
         if not self.slots:
             return np.empty((pre[0][0].shape[0] if pre else 0, 0), np.float32)
-        lo = np.concatenate([_outward(pre[k][0], -1) for k, _ in self.slots], axis=1)
-        hi = np.concatenate([_outward(pre[k][1], 1) for k, _ in self.slots], axis=1)
+        lo = np.concatenate([to_float32(pre[k][0], -1) for k, _ in self.slots], axis=1)
+        hi = np.concatenate([to_float32(pre[k][1], 1) for k, _ in self.slots], axis=1)
         return np.concatenate([lo, hi], axis=1)
 
     def unpack(self, rows):

@@ -28,9 +28,10 @@ stays unknown and is split.
 ``decide`` mode, where only the status matters). An unknown box's affine bounds of its margins prove
 parts of it safe and parts violated (:mod:`nnverify.search.partial`). Those parts are computed for each
 child from its parent's affine bounds when the parent is cut (the functions hold on every sub-box), and
-travel with the child in the frontier (as float32 fractions, rounded down); the ledger counts them as
-pending while the child waits and takes them back, exactly, when it is popped, bounded and replaced by
-its own verdict or its own children. A box that cannot be cut keeps the larger of its inherited parts
+travel with the child in the frontier (as float32 fractions, rounded down); the ledger counts them while
+the child waits (a running sum, for the stop rule) and takes them back when it is popped, bounded and
+replaced by its own verdict or its own children; the Result recounts the parts of the boxes still
+waiting, exactly. A box that cannot be cut keeps the larger of its inherited parts
 and the parts its own bounds prove. So the unproved part of the domain shrinks with the square of the
 boxes' widths where the affine bounds are tight, not with their widths.
 """
@@ -44,7 +45,7 @@ import numpy as np
 
 from nnverify.bounds import get_method
 from nnverify.bounds.base import Bounds
-from nnverify.bounds.prior import Prior
+from nnverify.bounds.prior import Prior, to_float32
 from nnverify.errors import OptionsError
 from nnverify.model.load import load_model
 from nnverify.model.network import Dense
@@ -238,9 +239,7 @@ class _Search:
             return prior_rows
         if fractions is None:
             fractions = np.zeros((prior_rows.shape[0], 2))
-        f32 = fractions.astype(np.float32)
-        f32 = np.where(f32 > fractions, np.nextafter(f32, np.float32(0)), f32)
-        return np.concatenate([prior_rows, f32], axis=1)
+        return np.concatenate([prior_rows, to_float32(fractions, -1)], axis=1)
 
     def step(self, lower, upper, depth, extra):
         """One round on a batch: bound, classify, falsify and split the unknown boxes, commit."""

@@ -42,12 +42,11 @@ class Ledger:
         self.exact_boxes = 0  # boxes given to the exact check (complete=True)
         self.sample = (np.empty((0, n_inputs)), np.empty((0, n_inputs)), np.empty(0), np.empty(0))
         self.kept = {"safe": [], "violated": [], "leaves": []}
-        # proved parts of undecided boxes (nnverify.search.partial): of the boxes waiting in the
-        # frontier (pending: added when a box is pushed, taken back when it is popped) and of the
-        # leaves (for good); the proved totals hold every proof, whole boxes and parts. The pending
-        # sums are running ones (batch sums rounded once, added and taken back): they serve the stop
-        # rule and progress only; the Result recounts the parts of the boxes still waiting.
-        self.pending = {"safe": ExactSum(), "violated": ExactSum()}
+        # proved parts of undecided boxes (nnverify.search.partial): ``parts`` holds the leaves' (for
+        # good); ``proved`` every proof, whole boxes and parts, with the parts of waiting boxes added
+        # when they are pushed and taken back when they are popped. Those are batch sums rounded once,
+        # so ``proved`` is a running sum that serves the stop rule and progress only; the Result
+        # recounts the parts of the boxes still waiting (``_proved_totals``).
         self.parts = {"safe": ExactSum(), "violated": ExactSum()}
         self.proved = {"safe": ExactSum(), "violated": ExactSum()}
         self.credited = False  # some part was ever credited
@@ -108,34 +107,27 @@ class Ledger:
 
     def add_pending(self, lower, upper, fractions):
         """Boxes pushed to the frontier with the fractions (n, 2: safe, violated) of them proved."""
-        if lower.shape[0] == 0 or not np.any(fractions > 0):
-            return
-        parts = self._part_shares(lower, upper, fractions)
-        for j, side in enumerate(("safe", "violated")):
-            self.pending[side].add_all(parts[:, j])
-            self.proved[side].add_all(parts[:, j])
-        self.credited = True
-        self.n_partly_violated += int(np.count_nonzero(fractions[:, 1] > 0))
+        self._credit(lower, upper, fractions, 1.0, False)
 
     def drop_pending(self, lower, upper, fractions):
-        """Boxes popped from the frontier: their parts are taken back, exactly (the same values)."""
-        if lower.shape[0] == 0 or not np.any(fractions > 0):
-            return
-        parts = self._part_shares(lower, upper, fractions)
-        for j, side in enumerate(("safe", "violated")):
-            self.pending[side].add_all(-parts[:, j])
-            self.proved[side].add_all(-parts[:, j])
+        """Boxes popped from the frontier: their parts are taken back from the running sums."""
+        self._credit(lower, upper, fractions, -1.0, False)
 
     def add_parts(self, lower, upper, fractions):
         """Leaves (unknown for good) with the fractions (n, 2) of them proved safe and violated."""
+        self._credit(lower, upper, fractions, 1.0, True)
+
+    def _credit(self, lower, upper, fractions, sign, for_good):
         if lower.shape[0] == 0 or not np.any(fractions > 0):
             return
         parts = self._part_shares(lower, upper, fractions)
         for j, side in enumerate(("safe", "violated")):
-            self.parts[side].add_all(parts[:, j])
-            self.proved[side].add_all(parts[:, j])
-        self.credited = True
-        self.n_partly_violated += int(np.count_nonzero(fractions[:, 1] > 0))
+            self.proved[side].add_all(sign * parts[:, j])
+            if for_good:
+                self.parts[side].add_all(parts[:, j])
+        if sign > 0:
+            self.credited = True
+            self.n_partly_violated += int(np.count_nonzero(fractions[:, 1] > 0))
 
     def unknown_share(self) -> float:
         """About how much of the domain is neither proved safe nor violated (for progress)."""
