@@ -44,7 +44,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nnverify.bounds import get_method
-from nnverify.bounds.base import Bounds
 from nnverify.bounds.prior import Prior, to_float32
 from nnverify.errors import OptionsError
 from nnverify.model.load import load_model
@@ -289,20 +288,21 @@ class _Search:
         handed = self.prior.pack(parents.pre)
         fractions = None
         if self.partial and parents.affine_lower is not None:  # the parents' affine bounds hold on each half
-            both = Bounds.concat([parents, parents])
-            fractions = self.proved_parts(both, halves.lower, halves.upper)
+            twice = [None if a is None else (np.concatenate([a[0], a[0]]), np.concatenate([a[1], a[1]]))
+                     for a in (parents.affine_lower, parents.affine_upper)]  # the halves' order: see bisect
+            fractions = self.proved_parts(*twice, halves.lower, halves.upper)
         return halves.lower, halves.upper, halves.depth, self.extra(np.concatenate([handed, handed]), fractions)
 
-    def proved_parts(self, bounds, lower, upper):
-        """(n, 2): the fractions of the boxes proved safe and violated by ``bounds``' affine functions;
+    def proved_parts(self, affine_lower, affine_upper, lower, upper):
+        """(n, 2): the fractions of the boxes proved safe and violated by the affine bounds (see
+        :class:`~nnverify.bounds.base.Bounds`) of their margins;
         where a part is proved violated and no counterexample is known yet, the corners of the box that
         minimise each upper affine bound are tried (one of them lies in the part, for a one-row
         alternative)."""
-        safe, violated = proved_fractions(bounds.affine_lower, bounds.affine_upper, self.compiled.groups,
-                                          lower, upper)
-        if self.falsifier.cex is None and bounds.affine_upper is not None and np.any(violated > 0):
+        safe, violated = proved_fractions(affine_lower, affine_upper, self.compiled.groups, lower, upper)
+        if self.falsifier.cex is None and affine_upper is not None and np.any(violated > 0):
             i = np.nonzero(violated > 0)[0][:8]
-            coef = bounds.affine_upper[0][i]  # (k, rows, d)
+            coef = affine_upper[0][i]  # (k, rows, d)
             corners = np.where(coef > 0, lower[i][:, None, :], upper[i][:, None, :])
             self.falsifier.confirm(corners.reshape(-1, lower.shape[1]))
         return np.stack([safe, violated], axis=1)
@@ -331,7 +331,8 @@ class _Search:
         """Boxes unknown for good, with their proved parts (``partial``)."""
         self.ledger.add_leaves(lower, upper)
         if self.partial and parts is not None and bounds.affine_lower is not None:
-            self.ledger.add_parts(lower, upper, np.maximum(parts, self.proved_parts(bounds, lower, upper)))
+            own = self.proved_parts(bounds.affine_lower, bounds.affine_upper, lower, upper)
+            self.ledger.add_parts(lower, upper, np.maximum(parts, own))
 
     def decide_exactly(self, lower, upper, bounds, parts=None):
         """Boxes that cannot be cut, given to the MILP of :mod:`nnverify.search.milp`: a box it proves safe
