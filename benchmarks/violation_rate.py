@@ -1,5 +1,6 @@
 """How fast the violation-rate bracket closes: gap (upper - lower) against time, with and without the
-partial volumes of undecided boxes (issue 12), each bracket checked against a Monte Carlo share.
+partial volumes of undecided boxes and the folding of a tanh output layer (issue 12), each bracket
+checked against a Monte Carlo share.
 
     python benchmarks/violation_rate.py                 # every case, 5 and 10 s budgets
     python benchmarks/violation_rate.py --times 5,10,20 --only tanh
@@ -14,8 +15,9 @@ Cases:
   ``t`` chosen so that they fail on about 50 % and 0.5 % of the box;
 * ``acas 2_7 p2`` / ``acas 4_5 p2``: ACAS Xu property 2 (needs ../shared/benchmarks/acasxu/).
 
-For each case and budget it prints the bracket of the whole-box bookkeeping and of the partial one
-side by side (measured in the same run, one after the other), the gap ratio, and whether each bracket
+For each case and budget it prints the bracket of the old bookkeeping (whole boxes, the output tanh
+relaxed) and of the new one (partial volumes, the tanh folded into the property) side by side
+(measured in the same run, one after the other), the gap ratio, and whether each bracket
 contains the Monte Carlo share (10^6 uniform samples; within 4 standard errors).
 """
 
@@ -105,8 +107,8 @@ def main(argv=None):
         p, se = monte_carlo(net, prop)
         for t in times:
             row = []
-            for partial in (False, True):
-                opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=partial)
+            for new in (False, True):  # the old bookkeeping (whole boxes, output relaxed), then the new
+                opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=new, fold=new)
                 r = nnverify.verify(net, prop, opts).violation_rate
                 ok = r.lower - 4 * se <= p <= r.upper + 4 * se
                 row.append((r, ok))

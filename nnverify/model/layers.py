@@ -215,7 +215,9 @@ def _unimodal_derivative(fprime, lo, hi):
 
 @dataclass(frozen=True)
 class Tanh(Activation):
-    """``tanh(x)``, element-wise."""
+    """``tanh(x)``, element-wise: strictly increasing onto ``image`` (open), with a float ``inverse``."""
+
+    image = (-1.0, 1.0)
 
     def forward(self, x):
         return np.tanh(x)
@@ -226,10 +228,17 @@ class Tanh(Activation):
     def derivative(self, lo, hi):
         return _unimodal_derivative(tanh_derivative, lo, hi)
 
+    def inverse(self, y):
+        """``atanh(y)`` in float64, a few ulps from the exact value (not rounded outward)."""
+        return np.arctanh(y)
+
 
 @dataclass(frozen=True)
 class Sigmoid(Activation):
-    """``1 / (1 + exp(-x))``, element-wise."""
+    """``1 / (1 + exp(-x))``, element-wise: strictly increasing onto ``image`` (open), with a float
+    ``inverse``."""
+
+    image = (0.0, 1.0)
 
     def forward(self, x):
         return sigmoid(x)
@@ -239,6 +248,10 @@ class Sigmoid(Activation):
 
     def derivative(self, lo, hi):
         return _unimodal_derivative(sigmoid_derivative, lo, hi)
+
+    def inverse(self, y):
+        """``log(y / (1 - y))`` in float64, close to the exact value (not rounded outward)."""
+        return np.log(y) - np.log1p(-y)
 
 
 ACTIVATIONS = (ReLU, LeakyReLU, Tanh, Sigmoid)

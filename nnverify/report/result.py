@@ -70,6 +70,7 @@ class Result:
     method: str = "crown"
     split: str = ""
     regions: dict | None = None  # with keep_boxes: {"safe"|"violated"|"unknown": (lower, upper)}
+    folded: str = ""  # the output activation restated into the property (nnverify.search.fold), or ""
 
     def __post_init__(self):
         object.__setattr__(self, "status", Status(self.status))
@@ -100,5 +101,6 @@ class Result:
             "seconds": round(self.seconds, 4),
             "stop_reason": self.stop_reason.value,
             "volumes": self.volumes,
+            "folded_output": self.folded or None,
             "property": self.property.to_json(),
         }

@@ -13,6 +13,13 @@ A box is **safe** when every alternative has a row proved to exclude it (``lower
 for a strict row) and **violated** when some alternative has every row proved to hold on it
 (``upper <= 0``; ``upper < 0`` for a strict row): :meth:`CompiledProperty.classify`.
 
+**Folded outputs.** When the network ends in an increasing activation (tanh, sigmoid) and every row of
+the property can be restated on its inputs (:mod:`nnverify.search.fold`), the rows and ``layers`` are
+those of the network without that layer, and ``folded`` names it. A threshold's row is then written
+with the lower end of its bracket, and ``slack`` (per row, >= 0; zero otherwise) is what a proof of
+safety must add: a row is excluded by ``lower > slack`` (``>= slack`` for a strict one), and the
+affine lower bounds that prove parts safe are lowered by it (:meth:`CompiledProperty.excluding`).
+
 Some properties are decided without any bound (``trivial``): with no unsafe alternative the property
 holds everywhere (verified), and an alternative with no rows contains every output (violated).
 """
@@ -24,7 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnverify.bounds import margin_layers
+from nnverify.model.network import forward_layers
 from nnverify.report.result import Status
+from nnverify.search.fold import fold
 from nnverify.spec.property import Property
 
 
@@ -37,11 +46,19 @@ class CompiledProperty:
     groups: tuple  #: per alternative, the indices of its rows
     member: np.ndarray  #: (r, k) 1.0 where row i belongs to alternative k
     trivial: Status | None  #: VERIFIED or VIOLATED when decided without bounds, else None
+    slack: np.ndarray = None  #: (r,) what a proof of safety adds to each row (folded thresholds), else 0
+    folded: str = ""  #: the name of the output activation folded into the rows, or ""
 
     @classmethod
-    def of(cls, net, prop: Property) -> CompiledProperty:
-        """``prop``'s unsafe set as margin rows of ``net``'s outputs."""
-        m, polys = net.n_outputs, prop.unsafe
+    def of(cls, net, prop: Property, folding: bool = True, exact_safety: bool = False) -> CompiledProperty:
+        """``prop``'s unsafe set as margin rows of ``net``'s outputs; with ``folding``, of the inputs of
+        its last layer where that is exact (:mod:`nnverify.search.fold`), unless ``exact_safety`` asks
+        for rows whose safety needs no slack (the MILP's) and a threshold would need one."""
+        polys, slack, folded = prop.unsafe, None, ""
+        restated = fold(net, prop) if folding else None
+        if restated is not None and not (exact_safety and np.any(restated.slack)):
+            net, polys, slack, folded = restated.net, restated.unsafe, restated.slack, restated.activation
+        m = net.n_outputs
         A = np.vstack([p.A for p in polys]) if polys else np.zeros((0, m))
         b = np.concatenate([p.b for p in polys]) if polys else np.zeros(0)
         strict = np.concatenate([p.strict for p in polys]) if polys else np.zeros(0, dtype=bool)
@@ -53,7 +70,8 @@ class CompiledProperty:
             member[idx, k] = 1.0
         trivial = Status.VERIFIED if not polys else Status.VIOLATED if min(sizes) == 0 else None
         layers = margin_layers(net, A, b) if A.shape[0] else None
-        return cls(A, b, strict, layers, groups, member, trivial)
+        slack = np.zeros(A.shape[0]) if slack is None else slack
+        return cls(A, b, strict, layers, groups, member, trivial, slack, folded)
 
     def classify(self, margin_lower, margin_upper):
         """Per box: (safe, violated) masks from the margin bounds (n, r). A closed row (``m <= 0``
@@ -62,15 +80,23 @@ class CompiledProperty:
         n = margin_lower.shape[0]
         if not self.groups:
             return np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
-        s = self.strict
-        proved = np.where(s, margin_lower >= 0, margin_lower > 0).astype(float) @ self.member  # rows excluded
+        s, c = self.strict, self.slack
+        proved = np.where(s, margin_lower >= c, margin_lower > c).astype(float) @ self.member  # rows excluded
         open_ = np.where(s, margin_upper >= 0, margin_upper > 0).astype(float) @ self.member  # rows not proved
         safe = np.all(proved > 0, axis=1)
         violated = np.any(open_ == 0, axis=1) & ~safe
         return safe, violated
 
-    def margins(self, y):
-        """The margins ``A y - b`` of outputs ``y`` (n, m), for ranking points: NaN reads as +inf (no
-        violation), an infinity as the largest float of its sign (``np.nan_to_num``)."""
+    def excluding(self, affine_lower):
+        """Affine lower bounds ``(coef, const)`` of the margins, lowered by ``slack`` (rounded down):
+        where the result is > 0 the row is excluded."""
+        if affine_lower is None or not np.any(self.slack):
+            return affine_lower
+        coef, const = affine_lower
+        return coef, np.where(self.slack > 0, np.nextafter(const - self.slack, -np.inf), const)
+
+    def margins(self, x):
+        """The margins at the inputs ``x`` (n, d), in float64 (the margin layers), for ranking points:
+        NaN reads as +inf (no violation), an infinity as the largest float of its sign."""
         with np.errstate(invalid="ignore", over="ignore"):
-            return np.nan_to_num(y @ self.A.T - self.b, nan=np.inf)
+            return np.nan_to_num(forward_layers(self.layers, x)[-1], nan=np.inf)

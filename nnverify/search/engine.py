@@ -12,6 +12,10 @@ property margins ``A y - b`` on them (the :class:`~nnverify.search.compiled.Comp
   is bisected (:func:`~nnverify.search.split.bisect`) along the dimension the split heuristic picks,
   unless it is at ``max_depth``.
 
+A network that ends in tanh or sigmoid is searched on the inputs of that layer where the property
+allows (``fold``; :mod:`nnverify.search.fold`): its rows are restated there, exactly or with a
+certified bracket, and counterexamples are still confirmed on the whole network.
+
 A property decided without bounds (nothing unsafe, or an alternative that constrains no output) is
 decided before the first round. Batches are sized to about a second of work (up to ``batch_size``) and
 bounded on every core (:mod:`nnverify.search.parallel`); each child box carries the bounds its parent
@@ -85,6 +89,7 @@ class VerifyOptions:
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.search.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
     partial: bool = True  #: count the proved parts of undecided boxes (crown's affine bounds; nnverify.search.partial)
+    fold: bool = True  #: restate the property on the inputs of a trailing tanh/sigmoid (nnverify.search.fold)
 
     def validated(self) -> VerifyOptions:
         """These options, once every field is checked (an OptionsError names the first bad one)."""
@@ -127,7 +132,7 @@ class _Search:
 
     def __init__(self, net, prop, opts, progress):
         self.prop, self.opts, self.progress = prop, opts, progress
-        self.compiled = compiled = CompiledProperty.of(net, prop)
+        self.compiled = compiled = CompiledProperty.of(net, prop, folding=opts.fold, exact_safety=opts.complete)
         jobs = default_jobs() if opts.jobs is None else opts.jobs
         self.bound = ParallelBound(get_method(opts.method), jobs)
         self.heuristic = SPLITS[opts.split]
@@ -162,8 +167,9 @@ class _Search:
             hits = None if pts is None else self.falsifier.evaluate(pts, self.clock.deadline(0.05, least=0.25))
             waiting = self.frontier.arrays(extra=True)
             parts = waiting[2][:, self.pw:].astype(np.float64) if self.partial else None
-            return self.ledger.finish(self.prop, waiting[:2], self.falsifier.cex, self.clock.elapsed(),
-                                      reason, self.opts.method, self.opts.split, hits, parts)
+            result = self.ledger.finish(self.prop, waiting[:2], self.falsifier.cex, self.clock.elapsed(),
+                                        reason, self.opts.method, self.opts.split, hits, parts)
+            return replace(result, folded=self.compiled.folded) if self.compiled.folded else result
 
     def search(self) -> StopReason:
         """Falsify, then take a batch and step until a stop rule holds; why the search stopped."""
@@ -299,7 +305,8 @@ class _Search:
         where a part is proved violated and no counterexample is known yet, the corners of the box that
         minimise each upper affine bound are tried (one of them lies in the part, for a one-row
         alternative)."""
-        safe, violated = proved_fractions(affine_lower, affine_upper, self.compiled.groups, lower, upper)
+        safe, violated = proved_fractions(self.compiled.excluding(affine_lower), affine_upper, self.compiled.groups,
+                                          lower, upper)
         if self.falsifier.cex is None and affine_upper is not None and np.any(violated > 0):
             i = np.nonzero(violated > 0)[0][:8]
             coef = affine_upper[0][i]  # (k, rows, d)

@@ -121,12 +121,12 @@ class Falsifier:
             randoms = uniform(lower, upper, self.rng.random(lower.shape))
             self.confirm(np.concatenate([centres[hit >= 0], randoms]))
         if self.cex is None:
-            self.falsify(lower, upper, self.compiled.margins(y))
+            self.falsify(lower, upper, self.compiled.margins(centres))
         return hit
 
     def falsify(self, lower, upper, margins, k: int = 64, steps: int = 12):
         """A few gradient steps from the centres of the ``k`` most promising unknown boxes of each
-        alternative (smallest largest margin at the centre; ``margins`` are the centres' ``A y - b``),
+        alternative (smallest largest margin at the centre; ``margins`` are the centres' margins),
         each kept in its box."""
         for rows in self.compiled.groups:
             score = margins[:, rows].max(axis=1)

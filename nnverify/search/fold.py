@@ -1,0 +1,142 @@
+"""Folding a trailing increasing activation out of a property, instead of relaxing it.
+
+A network that ends in an element-wise, strictly increasing activation ``y = s(z)`` (tanh, sigmoid)
+can be verified on its pre-activations ``z``: the unsafe rows of a property become rows on ``z``,
+
+* a comparison ``c y_j - c y_i <= 0`` (``c > 0``; ``<`` too) is ``c z_j - c z_i <= 0``, exactly, since
+  ``s`` is strictly increasing;
+* a threshold ``a y_j <= b`` is ``y_j <= t`` with ``t = b / a`` (``a > 0``; ``y_j >= t`` for ``a < 0``),
+  and that is ``z_j <= theta`` with ``theta = s^-1(t)``, a real number that floating point does not
+  hold. So two floats bracket it, ``theta_lo <= theta <= theta_hi``, each certified by the sound
+  interval rule of the activation itself (:data:`nnverify.bounds.interval.IBP`): ``s(theta_lo) <= t``
+  and ``s(theta_hi) >= t`` in real arithmetic. The row on ``z`` is written with ``theta_lo``
+  (``z_j - theta_lo``, or ``theta_hi - z_j`` for ``y_j >= t``): where it is ``<= 0`` the original row
+  holds, so a violation proved on it is one of the network. Where it exceeds ``slack = theta_hi -
+  theta_lo`` (rounded up) the original row is excluded, so a proof of safety asks for that much more;
+  :class:`~nnverify.search.compiled.CompiledProperty` charges it.
+
+Rows of any other shape (two outputs with other weights, three outputs), a threshold outside the
+activation's open image and rows whose right-hand side is not a float division that can be bracketed
+leave the property as it is: the activation is then relaxed like any other layer. Counterexamples
+are still confirmed on the whole network and the original property.
+
+:data:`FOLDS` maps the layer kinds that can be folded to their rule; an order-preserving but not
+element-wise head (softmax) would be a second rule with comparisons only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from nnverify.bounds.interval import IBP
+from nnverify.fparith import up
+from nnverify.model.layers import Sigmoid, Tanh
+from nnverify.model.network import Network
+from nnverify.spec.property import Polytope, Property
+
+STEPS = 400  # nudges tried to certify a bracket end (each step 8 times the last: from 2**-1074 past 1)
+
+
+@dataclass(frozen=True, eq=False)
+class Folded:
+    """``prop`` on ``net``, restated on the pre-activations of its last layer."""
+
+    net: Network  #: the network without its last layer
+    unsafe: tuple  #: the unsafe polytopes on ``net``'s outputs (thresholds at their lower bracket end)
+    slack: np.ndarray  #: per row (stacked as the polytopes are), what a proof of safety must add
+    activation: str  #: the name of the folded layer ("Tanh")
+
+
+def fold(net: Network, prop: Property) -> Folded | None:
+    """``prop`` restated on the inputs of ``net``'s last layer, when that is a layer of :data:`FOLDS`
+    and every row of the property can be restated; else None (the layer is relaxed)."""
+    last = net.layers[-1]
+    rule = FOLDS.get(type(last))
+    if rule is None or len(net.layers) < 2 or not prop.unsafe:
+        return None
+    polys, slacks = [], []
+    for poly in prop.unsafe:
+        rows = [rule(last, a, b) for a, b in zip(poly.A, poly.b)]
+        if any(r is None for r in rows):
+            return None
+        polys.append(Polytope(np.array([r[0] for r in rows]).reshape(-1, poly.A.shape[1]),
+                              np.array([r[1] for r in rows]), poly.strict))
+        slacks.extend(r[2] for r in rows)
+    inner = Network(net.layers[:-1], net.input_shape, net.input_name, net.output_name, net.source)
+    return Folded(inner, tuple(polys), np.array(slacks, dtype=np.float64), last.name)
+
+
+def _fold_increasing(layer, a, b):
+    """One row ``a · y <= b`` through a strictly increasing element-wise ``layer``: ``(a', b', slack)``
+    on its inputs, or None."""
+    nz = np.flatnonzero(a)
+    if nz.size == 0:  # a constant row: decided the same way on either side of the layer
+        return a, b, 0.0
+    if nz.size == 2 and b == 0 and a[nz[0]] == -a[nz[1]]:  # a comparison: exact
+        return a, b, 0.0
+    if nz.size != 1:
+        return None
+    j = nz[0]
+    coef = a[j]
+    t = b / coef
+    if not np.isfinite(t):
+        return None
+    t_lo = t_hi = t
+    if Fraction(float(t)) != Fraction(float(b)) / Fraction(float(coef)):  # the division rounded
+        t_lo, t_hi = np.nextafter(t, -np.inf), np.nextafter(t, np.inf)
+    low, high = layer.image
+    if not (low < t_lo and t_hi < high):  # at or beyond the image's ends: left to the relaxation
+        return None
+    theta_lo, theta_hi = _below(layer, t_lo), _above(layer, t_hi)
+    if theta_lo is None or theta_hi is None:
+        return None
+    slack = up(theta_hi - theta_lo)
+    row = np.zeros_like(a)
+    if coef > 0:  # unsafe y_j <= t: z_j - theta <= 0
+        row[j] = 1.0
+        return row, theta_lo, slack
+    row[j] = -1.0  # unsafe y_j >= t: theta - z_j <= 0, written -z_j - (-theta_hi)
+    return row, -theta_hi, slack
+
+
+def _certified(layer, theta):
+    """A sound interval ``[lo, hi]`` of the real ``layer(theta)``."""
+    lo, hi = IBP[type(layer)](layer, np.array([[theta]]), np.array([[theta]]))
+    return float(lo[0, 0]), float(hi[0, 0])
+
+
+def _below(layer, t):
+    """A float ``theta`` with ``layer(theta) <= t`` in real arithmetic, close to the inverse, or None."""
+    theta = float(layer.inverse(np.float64(t)))
+    step = max(abs(theta) * 2.0**-52, 2.0**-1074)
+    for _ in range(STEPS):
+        if not np.isfinite(theta):
+            return None
+        if _certified(layer, theta)[1] <= t:
+            return theta
+        theta -= step
+        step *= 8
+    return None
+
+
+def _above(layer, t):
+    """A float ``theta`` with ``layer(theta) >= t`` in real arithmetic, close to the inverse, or None."""
+    theta = float(layer.inverse(np.float64(t)))
+    step = max(abs(theta) * 2.0**-52, 2.0**-1074)
+    for _ in range(STEPS):
+        if not np.isfinite(theta):
+            return None
+        if _certified(layer, theta)[0] >= t:
+            return theta
+        theta += step
+        step *= 8
+    return None
+
+
+FOLDS = {
+    Tanh: _fold_increasing,
+    Sigmoid: _fold_increasing,
+}
