@@ -3,6 +3,8 @@
     python benchmarks/acasxu.py                        # all 186 instances, 116 s each, --decide
     python benchmarks/acasxu.py --only prop_3 --timeout 10
     python benchmarks/acasxu.py --jobs 1               # on one core
+    python benchmarks/acasxu.py --processes            # one `nnverify check --decide` process per instance,
+                                                       # as VNN-COMP runs it (start-up included)
     python benchmarks/acasxu.py --measure --timeout 60 --only prop_2 --method interval,linear,crown
                                                        # violation-rate gaps vs Monte Carlo, per method
 
@@ -18,7 +20,9 @@ from __future__ import annotations
 import argparse
 import csv
 import re
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -58,19 +62,25 @@ def run_method(args, rows, folder, mc, method):
     total, gaps, slowest = 0.0, [], []
     for r in rows:
         t0 = time.perf_counter()
-        net = nnverify.load_model(folder / r["onnx"])
-        props = read_vnnlib(folder / r["vnnlib"], net.n_inputs, net.n_outputs)
-        results = [nnverify.verify(net, p, opts) for p in props]
+        if args.processes:
+            answer, results = one_process(args, folder, r), []
+        else:
+            net = nnverify.load_model(folder / r["onnx"])
+            props = read_vnnlib(folder / r["vnnlib"], net.n_inputs, net.n_outputs)
+            results = [nnverify.verify(net, p, opts) for p in props]
+            answer = vnncomp.answer(results)
         seconds = time.perf_counter() - t0
         total += seconds
-        answer = vnncomp.answer(results)
         verdict = "unknown" if answer not in ("sat", "unsat") else ("correct" if answer == r["expected"] else "wrong")
         tally[verdict] += 1
-        rate = results[0].violation_rate
         name = f"{r['network'].replace('ACASXU_run2a_', '').replace('_batch_2000', '')} {r['property']}"
         slowest.append((seconds, name))
-        line = (f"{name:<14} expected {r['expected']:<5} got {answer:<7} {verdict:<7} {seconds:8.2f}s "
-                f"boxes {sum(x.boxes for x in results):>9}  rate [{rate.lower:.3g}, {rate.upper:.3g}]")
+        line = f"{name:<14} expected {r['expected']:<5} got {answer:<7} {verdict:<7} {seconds:8.2f}s"
+        if not results:
+            print(line, flush=True)
+            continue
+        rate = results[0].violation_rate
+        line += f" boxes {sum(x.boxes for x in results):>9}  rate [{rate.lower:.3g}, {rate.upper:.3g}]"
         key = (r["network"], r["property"])
         if args.measure:
             gaps.append(rate.gap)
@@ -86,6 +96,9 @@ def run_method(args, rows, folder, mc, method):
           f"unknown {tally['unknown']}; total {total:.1f} s (method {method}, split {args.split}, "
           f"timeout {args.timeout} s, jobs {opts.jobs or default_jobs()}{', complete' if args.complete else ''})")
     slowest.sort(reverse=True)
+    if args.processes:
+        t = np.array([x for x, _ in slowest])
+        print(f"per process: fastest {t.min():.2f} s, median {np.median(t):.2f} s")
     print("slowest: " + ", ".join(f"{n} {t:.1f} s" for t, n in slowest[:5]))
     if args.measure:
         g = np.array(gaps)
@@ -94,6 +107,20 @@ def run_method(args, rows, folder, mc, method):
         print(f"Monte Carlo fraction bracketed by [lower, upper]: {brackets['yes']} yes, {brackets['no']} no")
     print(flush=True)
     return tally["wrong"]
+
+
+def one_process(args, folder, r) -> str:
+    """The VNN-COMP answer of one `nnverify check --decide` process for the instance ``r``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "result.txt"
+        cmd = [sys.executable, "-m", "nnverify", "check", str(folder / r["onnx"]), str(folder / r["vnnlib"]),
+               "--decide", "--quiet", "--timeout", str(args.timeout), "--method", args.method, "--split", args.split,
+               "--vnncomp-result", str(out)]
+        if args.jobs:
+            cmd += ["--jobs", str(args.jobs)]
+        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+        text = out.read_text().split() if out.exists() else ["error"]
+        return text[0] if text else "error"
 
 
 def run(args):
@@ -118,6 +145,7 @@ def main():
     ap.add_argument("--split", default="smear")
     ap.add_argument("--jobs", type=int, default=None, help="processes per batch (default: every core)")
     ap.add_argument("--measure", action="store_true", help="violation-rate mode instead of --decide")
+    ap.add_argument("--processes", action="store_true", help="one nnverify process per instance (start-up included)")
     ap.add_argument("--precision", type=float, default=1e-3)
     sys.exit(run(ap.parse_args()))
 

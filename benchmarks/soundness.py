@@ -2345,6 +2345,390 @@ def case_onnx(case):
 
 
 # ---------------------------------------------------------------------------------------------------
+# a trailing tanh / sigmoid folded into the property (nnverify.search.fold)
+# ---------------------------------------------------------------------------------------------------
+
+_IMAGE = {"tanh": (Fraction(-1), Fraction(1)), "sigmoid": (Fraction(0), Fraction(1))}
+# coefficients of one-output thresholds a y_j <= b: signs, non-powers of two, extreme magnitudes
+_FOLD_COEFS = (1.0, 1.0, -1.0, -1.0, 3.0, -3.0, 0.1, -7.0, 1e300, -1e300, 1e-300, -1e-300, 5e-324, -1e-310,
+               2.0 ** -1060, 1.7976931348623157e308)
+
+
+def _mpf_q(tup) -> Fraction:
+    sign, man, exp, _ = tup
+    v = Fraction(man) * Fraction(2) ** exp
+    return -v if sign else v
+
+
+def _f_at(kind, q: Fraction):
+    """Fractions ``(lo, hi)`` enclosing tanh(q) / sigmoid(q) for a dyadic rational ``q`` (a float or
+    a sum of floats), rigorously (:func:`_smooth_point`)."""
+    den = q.denominator
+    if den & (den - 1):
+        raise ValueError("not dyadic")
+    lo, hi = _smooth_point(kind, q.numerator, -(den.bit_length() - 1), PREC)
+    return _mpf_q(lo), _mpf_q(hi)
+
+
+def _edge_threshold(rng, kind):
+    """A threshold at or next to the ends of the activation's image, at its centre, or subnormal."""
+    if kind == "tanh":
+        cands = [1 - 2.0 ** -53, 1 - 2.0 ** -52, 1 - 2.0 ** -45, 1 - 1e-12, -1 + 2.0 ** -53, -1 + 2.0 ** -45,
+                 -1 + 1e-12, 0.0, -0.0, 5e-324, -5e-324, 1e-310, 2.0 ** -1022, 1e-300, -1e-300, 1.0, -1.0, 1.5]
+    else:
+        cands = [1 - 2.0 ** -53, 1 - 2.0 ** -52, 1 - 2.0 ** -45, 1 - 1e-12, 5e-324, 1e-310, 2.0 ** -1022,
+                 2.0 ** -1021, 1e-300, 1e-200, 0.5, 0.0, 1.0, -0.5]
+    return float(rng.choice(cands))
+
+
+def fold_condition(rng, n_out, ys, kind, foldable_only=False):
+    """A condition on the outputs of a network ending in ``kind``: thresholds (one-sided, ranges, one
+    output with any coefficient, at the image's ends, at a float output), comparisons (also scaled),
+    and, unless ``foldable_only``, rows the fold must leave alone. Sometimes two of them combined."""
+    def one():
+        kinds = ["below", "above", "range", "linear1", "linear1", "edge"]
+        kinds += ["greater", "argmax", "notargmax", "cmp"] if n_out >= 2 else []
+        kinds += ["other"] if not foldable_only and n_out >= 2 else []
+        k = str(rng.choice(kinds))
+        j = int(rng.integers(n_out))
+        col = ys[:, j]
+        if k == "below":
+            return InRange(j, None, _quantile(col, float(rng.uniform(0.2, 0.95)))), k
+        if k == "above":
+            return InRange(j, _quantile(col, float(rng.uniform(0.05, 0.8))), None), k
+        if k == "range":
+            return InRange(j, _quantile(col, 0.1), _quantile(col, 0.9)), k
+        if k == "edge":
+            t = _edge_threshold(rng, kind)
+            return (InRange(j, None, t) if rng.random() < 0.5 else InRange(j, t, None)), k
+        if k == "linear1":
+            c = float(rng.choice(_FOLD_COEFS))
+            t = _quantile(col, float(rng.uniform(0.0, 1.0))) if rng.random() < 0.8 else _edge_threshold(rng, kind)
+            with np.errstate(all="ignore"):
+                b = c * t
+            if not np.isfinite(b):
+                c, b = 1.0, t
+            a = np.zeros(n_out)
+            a[j] = c
+            return Linear(tuple(float(x) for x in a), float(b)), k
+        i = int(rng.choice([x for x in range(n_out) if x != j])) if n_out >= 2 else j
+        if k == "greater":
+            return Greater(j, i), k
+        if k == "argmax":
+            return Argmax(j), k
+        if k == "notargmax":
+            return NotArgmax(j), k
+        a = np.zeros(n_out)
+        if k == "cmp":  # c (y_j - y_i) > 0, unsafe c y_j - c y_i <= 0
+            c = float(rng.choice(_FOLD_COEFS))
+            a[j], a[i] = c, -c
+            return Linear(tuple(float(x) for x in a), 0.0), k
+        # other: unequal weights or a nonzero right-hand side (left to the relaxation)
+        a[j], a[i] = 1.0, -float(rng.choice([1.0, 2.0, 0.5]))
+        return Linear(tuple(float(x) for x in a), 0.0 if a[i] != -1.0 else 1e-3), k
+    c, k = one()
+    r = rng.random()
+    if r < 0.2:
+        c2, k2 = one()
+        return All((c, c2)), f"{k}+all+{k2}"
+    if r < 0.35:
+        c2, k2 = one()
+        return Any((c, c2)), f"{k}+any+{k2}"
+    return c, k
+
+
+def _inverse_bracket(kind, T: Fraction):
+    """Floats ``lo < f^-1(T) < hi`` (T inside the image), from 80-digit arithmetic, two ulps outward."""
+    import mpmath
+
+    with mpmath.workdps(80):
+        t = mpmath.mpf(T.numerator) / T.denominator
+        th = mpmath.atanh(t) if kind == "tanh" else mpmath.log(t / (1 - t))
+        f = float(th)
+    lo, hi = f, f
+    for _ in range(2):
+        lo, hi = float(np.nextafter(lo, -np.inf)), float(np.nextafter(hi, np.inf))
+    return lo, hi
+
+
+def z_sets(prop, kind, m, tight):
+    """The unsafe set of ``prop`` restated exactly on the pre-activations of the trailing ``kind``, as
+    [(A, b, strict)] with float right-hand sides: ``tight`` inside the true unsafe set, else around it.
+    None when a row has another shape (two outputs with other weights, three outputs ...)."""
+    low, high = _IMAGE[kind]
+    out = []
+    for A, b, strict in unsafe_sets(prop):
+        rows, rhs, keep = [], [], True
+        for a, bv, s in zip(A, b, strict):
+            nz = np.flatnonzero(a)
+            if nz.size == 0:
+                continue  # constant rows are decided by the property itself
+            if nz.size == 2 and bv == 0 and a[nz[0]] == -a[nz[1]]:
+                rows.append(a.copy())
+                rhs.append(0.0)
+                continue
+            if nz.size != 1:
+                return None
+            j, c = int(nz[0]), float(a[nz[0]])
+            T = f2q(bv) / f2q(c)
+            row = np.zeros(m)
+            if c > 0:  # unsafe f(z_j) <= T (or <)
+                if T >= high:
+                    continue  # always
+                if T <= low:
+                    keep = False  # never
+                    break
+                lo, hi = _inverse_bracket(kind, T)
+                row[j] = 1.0
+                rows.append(row)
+                rhs.append(lo if tight else hi)
+            else:  # unsafe f(z_j) >= T (or >)
+                if T <= low:
+                    continue
+                if T >= high:
+                    keep = False
+                    break
+                lo, hi = _inverse_bracket(kind, T)
+                row[j] = -1.0
+                rows.append(row)
+                rhs.append(-hi if tight else -lo)
+        if keep:
+            A2 = np.array(rows, dtype=np.float64).reshape(-1, m)
+            out.append((A2, np.array(rhs, dtype=np.float64), np.zeros(A2.shape[0], dtype=bool)))
+    return out
+
+
+def judge_fold_rows(case, net, prop, kind):
+    """The rows ``nnverify.search.fold`` writes: where a threshold row's margin is <= 0 the original row
+    holds, where it exceeds its slack the original row fails, exactly (enclosures at 200 bits)."""
+    try:
+        from nnverify.search.fold import fold
+    except ImportError:
+        return None
+    folded = case.call("fold", fold, net, prop)
+    if folded is None:
+        return None
+    case.info["folded"] = folded.activation
+    k = 0
+    for p, q in zip(prop.unsafe, folded.unsafe):
+        if q.A.shape != p.A.shape:
+            case.unsound(f"fold: an alternative of {p.A.shape[0]} rows became {q.A.shape[0]}")
+            return folded
+        for a, bv, s, a2, b2 in zip(p.A, p.b, p.strict, q.A, q.b):
+            slack = float(folded.slack[k])
+            k += 1
+            nz = np.flatnonzero(a)
+            if not (slack >= 0 and np.isfinite(slack)):
+                case.unsound(f"fold: slack {slack!r} for row {fmt(a)} <= {bv!r}")
+                continue
+            if nz.size != 1:
+                if not (np.array_equal(a, a2) and bv == b2 and slack == 0.0):
+                    case.unsound(f"fold: row {fmt(a)} <= {bv!r} became {fmt(a2)} <= {b2!r} (slack {slack!r})")
+                continue
+            j, c = int(nz[0]), float(a[nz[0]])
+            T = f2q(bv) / f2q(c)
+            if np.flatnonzero(a2).tolist() != [j] or abs(float(a2[j])) != 1.0 or np.sign(a2[j]) != np.sign(c):
+                case.unsound(f"fold: threshold row {fmt(a)} <= {bv!r} became {fmt(a2)} <= {b2!r}")
+                continue
+            # margin m = a2_j z - b2; unsafe side m <= 0, excluded side m > slack
+            if a2[j] > 0:  # f(z) <= T unsafe: f(b2) <= T, f(b2 + slack) >= T
+                edge_in, edge_out = f2q(b2), f2q(b2) + f2q(slack)
+                hold_in = _f_at(kind, edge_in)[1] <= T if abs(edge_in) < 2 ** 40 else None
+                hold_out = _f_at(kind, edge_out)[0] >= T if abs(edge_out) < 2 ** 40 else None
+            else:  # -z - b2 <= 0 i.e. z >= -b2 unsafe (f(z) >= T): f(-b2) >= T, f(-b2 - slack) <= T
+                edge_in, edge_out = -f2q(b2), -f2q(b2) - f2q(slack)
+                hold_in = _f_at(kind, edge_in)[0] >= T if abs(edge_in) < 2 ** 40 else None
+                hold_out = _f_at(kind, edge_out)[1] <= T if abs(edge_out) < 2 ** 40 else None
+            if hold_in is False or hold_out is False:
+                case.unsound(f"fold: threshold row {fmt(a)} <= {bv!r} (t = {float(T)!r}) became {fmt(a2)} <= "
+                             f"{b2!r} with slack {slack!r}: {'the violation side' if hold_in is False else 'the safe side'}"
+                             f" is not certified ({kind})")
+    return folded
+
+
+def judge_fold_boxes(case, net, enet, prop, los, his, n_boxes=6):
+    """Verdicts of ``CompiledProperty.classify`` (every method) and the parts ``proved_fractions`` gives
+    (crown's affine bounds, less the slack) on random sub-boxes, against exact points."""
+    try:
+        from nnverify.search.compiled import CompiledProperty
+        from nnverify.search.partial import proved_fractions
+    except ImportError:
+        return
+    B = _bounds_module()
+    cp = case.call("CompiledProperty.of", CompiledProperty.of, net, prop)
+    if cp is None or cp.layers is None or cp.trivial is not None:
+        return
+    rng = case.rng
+    sets = unsafe_sets(prop)
+    for _ in range(n_boxes):
+        bi = int(rng.integers(los.shape[0]))
+        lo, hi = los[bi], his[bi]
+        a = lo + rng.random(lo.size) * (hi - lo)
+        b = lo + rng.random(lo.size) * (hi - lo)
+        if rng.random() < 0.3:  # a small box around a point
+            r = (hi - lo) * float(rng.choice([1e-3, 1e-8, 0.0]))
+            slo, shi = np.clip(a - r, lo, hi), np.clip(a + r, lo, hi)
+        else:
+            slo, shi = np.clip(np.minimum(a, b), lo, hi), np.clip(np.maximum(a, b), lo, hi)
+        X = corners_faces(rng, slo, shi, k_random=case.opts["pts"] * 2, k_faces=case.opts["pts"])
+        cls = None
+        for name, fn in B.METHODS.items():
+            res = case.call(f"bounds[{name}] of the folded margins", fn, cp.layers, slo[None], shi[None], keep=True)
+            if res is None:
+                continue
+            safe, viol = cp.classify(res.lower, res.upper)
+            if safe[0] or viol[0]:
+                cls = judge_points(enet, sets, X) if cls is None else cls
+                want = 1 if safe[0] else -1
+                bad = np.flatnonzero(cls == want)
+                if bad.size:
+                    case.unsound(f"folded classify[{name}] ({cp.folded}): box [{fmt(slo)}, {fmt(shi)}] proved "
+                                 f"{'safe' if safe[0] else 'violated'}, but x={fmt(X[bad[0]])} "
+                                 f"{'violates' if safe[0] else 'satisfies the property'} exactly")
+            if res.affine_lower is not None and np.any(shi > slo):
+                ps, pv = proved_fractions(cp.excluding(res.affine_lower), res.affine_upper, cp.groups,
+                                          slo[None], shi[None])
+                if ps[0] > 0 or pv[0] > 0:
+                    dims = np.flatnonzero(shi > slo)
+                    if not _mc_ok(Property("s", (Box(slo, shi),), prop.unsafe), dims):
+                        continue
+                    n = case.opts["mc"]
+                    U = slo + rng.random((n, slo.size)) * (shi - slo)
+                    U = np.clip(U, slo, shi)
+                    c2 = judge_points(enet, sets, U)
+                    msg = binom_reject(int(np.sum(c2 == 1)), int(np.sum(c2 >= 0)), n, float(pv[0]), 1 - float(ps[0]))
+                    if msg:
+                        case.unsound(f"folded proved parts[{name}] ({cp.folded}) of [{fmt(slo)}, {fmt(shi)}]: "
+                                     f"safe {ps[0]!r}, violated {pv[0]!r}: {msg}")
+
+
+def _fold_net(rng, d, n_out, kind, regime, hidden):
+    if rng.random() < 0.15:  # Dense + activation only
+        W, b = random_weights(rng, "normal" if regime in ("cancel", "ties", "overflow") else regime, n_out, d, 0, 1)
+        return [("dense", W, b), (kind,)]
+    acts = None if hidden == "mixed" else [hidden]
+    specs = random_mlp(rng, d, n_out, regime, acts=acts, max_width=10, max_depth=3, final_act=False)
+    if hidden == "mixed":
+        specs = [s if s[0] not in ("leaky",) else ("relu",) for s in specs]
+    return specs + [(kind,)]
+
+
+def case_fold(case):
+    """Networks ending in tanh / sigmoid with thresholds, comparisons and both: the fold's rows judged
+    exactly, verdicts and proved parts of sub-boxes against exact points, and one verification."""
+    rng = case.rng
+    kind = str(rng.choice(["tanh", "sigmoid"]))
+    d = int(rng.integers(1, 5))
+    n_out = int(rng.integers(1, 4))
+    regime = str(rng.choice(["normal", "normal", "normal", "integer", "ties", "cancel", "extreme"]))
+    if regime == "ties":
+        n_out = max(n_out, 2)
+    hidden = str(rng.choice(["relu", "relu", "leaky", "tanh", "sigmoid", "mixed"]))
+    specs = _fold_net(rng, d, n_out, kind, regime, hidden)
+    enet = ExactNet(specs)
+    layers = to_layers(specs)
+    net = case.call("Network(layers)", Network, layers)
+    if net is None:
+        return
+    box_regime = str(rng.choice(["ordinary", "ordinary", "ordinary", "tiny", "degenerate", "point", "huge"]))
+    boxes = _domain(rng, d, box_regime)
+    los = np.array([b[0] for b in boxes])
+    his = np.array([b[1] for b in boxes])
+    ys, X = _sample_outputs(layers, los, his, rng)
+    cond, ckind = fold_condition(rng, n_out, ys, kind)
+    if rng.random() < 0.15:  # a threshold at the float output of a point, over a tiny box or the point
+        i = int(rng.integers(X.shape[0]))
+        x0 = np.clip(X[i], los.min(axis=0), his.max(axis=0))
+        j = int(rng.integers(n_out))
+        t = float(net(x0[None])[0, j])
+        cond, ckind = (InRange(j, None, t) if rng.random() < 0.5 else InRange(j, t, None)), "tie"
+        r = np.abs(x0) * float(rng.choice([0.0, 1e-15, 1e-9]))
+        boxes = [(x0 - r, x0 + r)]
+        los, his = x0[None] - r, x0[None] + r
+    case.info.update(d=d, outputs=n_out, weights=regime, hidden=hidden, act=kind, box=box_regime, condition=ckind,
+                     layers=[s[0] for s in specs])
+    prop = case.call("Property.of", Property.of, "p", tuple(Box(lo, hi) for lo, hi in boxes), cond, n_out)
+    if prop is None:
+        return
+    judge_fold_rows(case, net, prop, kind)
+    judge_fold_boxes(case, net, enet, prop, los, his)
+    kw = verify_options(case, relu_only=False)
+    if rng.random() < 0.1:
+        kw["fold"] = False
+    relu_inner = all(s[0] in ("dense", "relu") for s in specs[:-1])
+    if relu_inner and d <= 3 and rng.random() < 0.15:
+        kw.update(complete=True, max_depth=int(rng.integers(0, 4)), method=str(rng.choice(["interval", "crown"])))
+    smooth_inside = any(s[0] in ("tanh", "sigmoid") for s in specs[:-1])
+    if not smooth_inside:  # one smooth unit per output: exact samples are cheap enough for a real test
+        case.opts = dict(case.opts, mc_smooth=case.opts["mc"])
+    extra = sample_union(rng, los, his, case.opts["verified_pts"], np.flatnonzero(np.any(his - los > 0, axis=0))) \
+        if np.any(his - los > 0) else los.copy()
+    extra = np.concatenate([extra] + [corners_faces(rng, lo, hi, 2, 4, 8) for lo, hi in boxes])
+    judge_verify(case, net, enet, prop, kw, extra_points=extra)
+
+
+def case_foldexact(case):
+    """One-input ReLU / LeakyReLU networks ending in tanh / sigmoid, over unions of intervals, with
+    thresholds and comparisons: the exact share of the pre-activations' piecewise-linear analysis,
+    the threshold rows at floats just inside and just outside f^-1(t), brackets the true share."""
+    rng = case.rng
+    kind = str(rng.choice(["tanh", "sigmoid"]))
+    n_out = int(rng.integers(1, 4))
+    regime = str(rng.choice(["normal", "normal", "integer", "ties", "cancel", "extreme"]))
+    if regime == "ties":
+        n_out = max(n_out, 2)
+    specs = _fold_net(rng, 1, n_out, kind, regime, str(rng.choice(["relu", "leaky"])))
+    inner = ExactNet(specs[:-1])
+    enet = ExactNet(specs)
+    layers = to_layers(specs)
+    net = case.call("Network(layers)", Network, layers)
+    if net is None:
+        return
+    k = int(rng.integers(1, 4))
+    boxes = []
+    c0 = rng.normal()
+    for i in range(k):
+        c = c0 + rng.normal() * (0.5 if i else 0.0)
+        r = float(rng.uniform(0.05, 2.0))
+        if rng.random() < 0.15:
+            r = float(rng.choice([1e-9, 1e-6]))
+        boxes.append((np.array([c - r]), np.array([c + r])))
+    los = np.array([b[0] for b in boxes])
+    his = np.array([b[1] for b in boxes])
+    ys, _ = _sample_outputs(layers, los, his, rng, n=128)
+    cond, ckind = fold_condition(rng, n_out, ys, kind, foldable_only=True)
+    case.info.update(outputs=n_out, weights=regime, act=kind, boxes=k, condition=ckind)
+    prop = case.call("Property.of", Property.of, "p", tuple(Box(lo, hi) for lo, hi in boxes), cond, n_out)
+    if prop is None:
+        return
+    judge_fold_rows(case, net, prop, kind)
+    ivs = [(f2q(lo[0]), f2q(hi[0])) for lo, hi in boxes]
+    tight, loose = z_sets(prop, kind, n_out, True), z_sets(prop, kind, n_out, False)
+    truth_in = pwl_share(inner, tight, ivs) if tight is not None else None
+    truth_out = pwl_share(inner, loose, ivs) if loose is not None else None
+    kw = verify_options(case, relu_only=False)
+    if rng.random() < 0.1:
+        kw["fold"] = False
+    extra = corners_faces(rng, los[0], his[0], case.opts["verified_pts"], 4)
+    res = judge_verify(case, net, enet, prop, kw, extra_points=extra, check_rate_mc=truth_in is None)
+    if res is None or truth_in is None or truth_out is None:
+        if res is not None:
+            case.add("inconclusive", "no exact share (too many pieces)")
+        return
+    r = res.violation_rate
+    tag = f"verify[{kw.get('method')}{', decide' if kw.get('decide') else ''}{', fold=False' if kw.get('fold') is False else ''}]"
+    case.info["share"] = (float(truth_in[0]), float(truth_out[0]))
+    if f2q(r.lower) > truth_out[0]:
+        case.unsound(f"{tag}: lower {r.lower!r} above the exact share, at most {float(truth_out[0])!r}")
+    if f2q(r.upper) < truth_in[0]:
+        case.unsound(f"{tag}: upper {r.upper!r} below the exact share, at least {float(truth_in[0])!r}")
+    if res.status.value == "verified" and truth_in[1] is not None:
+        case.unsound(f"{tag}: verified, but x={_fmt_witness(truth_in[1])} violates exactly")
+    if res.status.value == "violated" and truth_out[1] is None:
+        case.unsound(f"{tag}: violated, but no point of the domain violates")
+
+
+# ---------------------------------------------------------------------------------------------------
 # driver
 # ---------------------------------------------------------------------------------------------------
 
@@ -2359,6 +2743,8 @@ CATEGORIES = {
     "deceptive": (case_deceptive, 4),
     "complete": (case_complete, 2),
     "onnx": (case_onnx, 18),
+    "fold": (case_fold, 8),
+    "foldexact": (case_foldexact, 5),
 }
 _SLOTS = [name for name, (_, w) in CATEGORIES.items() for _ in range(w)]
 _CAT_CODE = {name: i for i, name in enumerate(CATEGORIES)}

@@ -4,8 +4,9 @@ The graph must be a chain: each node takes the running tensor (the one value tha
 input) and constants. Constants are initializers, ``Constant`` nodes, nodes whose inputs are all
 constants (evaluated by ONNX's reference runtime, only where that is exact) and ``Shape`` of the
 running tensor. Shapes are tracked for batch-1 tensors only: a reshape never moves values, so the
-verifier works on the flat vector. Weights are read with ``onnx.numpy_helper.to_array`` and widened to
-float64, which is exact. Anything that cannot be read exactly is refused: operators of other domains,
+verifier works on the flat vector. Weights are read as ``onnx.numpy_helper.to_array`` reads them (through
+:mod:`nnverify.model.onnx_proto`, which spares the package's import time) and widened to float64, which
+is exact. Anything that cannot be read exactly is refused: operators of other domains,
 attributes the loader does not read, training-mode nodes, constants computed with rounding.
 """
 
@@ -19,6 +20,7 @@ import numpy as np
 from nnverify.errors import ModelError
 from nnverify.model.network import Dense, Network, simplify
 from nnverify.model.onnx_ops import EITHER_SIDE, OPS
+from nnverify.model.onnx_proto import api
 
 _STANDARD = ("", "ai.onnx")
 MAX_INPUTS = 10_000_000  # input values of a model
@@ -60,8 +62,6 @@ def load_onnx(path) -> Network:
 
 
 def _read(path):
-    import onnx
-
     if not path.exists():
         raise ModelError(f"{path}: no such file")
     if path.is_dir():
@@ -69,7 +69,7 @@ def _read(path):
     if path.stat().st_size == 0:
         raise ModelError(f"{path}: the file is empty (0 bytes)")
     try:
-        model = onnx.load(str(path))
+        model = api().load(path)
     except Exception as e:
         raise ModelError(f"{path}: not a readable ONNX model ({type(e).__name__}: {str(e)[:120]})") from None
     graph = model.graph
@@ -84,13 +84,11 @@ def _read(path):
 
 
 def _opset(path, model) -> int:
-    import onnx
-
     versions = [int(o.version) for o in model.opset_import if o.domain in _STANDARD]
     if not versions:
         raise ModelError(f"{path}: the model declares no opset version for the standard ONNX domain "
                          "(opset_import); the meaning of its operators depends on it")
-    latest = onnx.defs.onnx_opset_version()
+    latest = api().opset_version()
     if versions[0] > latest:
         raise ModelError(f"{path}: opset {versions[0]} is newer than the opsets this onnx package knows "
                          f"(up to {latest}); upgrade onnx")
@@ -98,12 +96,10 @@ def _opset(path, model) -> int:
 
 
 def _initializers(path, graph) -> dict:
-    from onnx import numpy_helper
-
     consts = {}
     for t in graph.initializer:
         try:
-            consts[t.name] = numpy_helper.to_array(t)
+            consts[t.name] = api().to_array(t)
         except Exception as e:
             raise ModelError(f"{path}: initializer {t.name!r} cannot be read "
                              f"({type(e).__name__}: {str(e)[:120]})") from None
@@ -113,8 +109,6 @@ def _initializers(path, graph) -> dict:
 def _the_input(path, graph, consts):
     """The one non-constant input and its shape; an unknown first dimension (of a matrix or larger) is
     the batch: 1."""
-    from onnx import TensorProto
-
     inputs = [i for i in graph.input if i.name not in consts]
     if len(inputs) != 1:
         raise ModelError(f"{path}: the graph must have exactly one non-constant input, "
@@ -124,7 +118,7 @@ def _the_input(path, graph, consts):
     if not x.type.HasField("tensor_type"):
         raise ModelError(f"{where} is not a tensor")
     t = x.type.tensor_type
-    kind = TensorProto.DataType.Name(t.elem_type)
+    kind = api().TensorProto.DataType.Name(t.elem_type)
     if kind not in _FLOAT_INPUTS:
         raise ModelError(f"{where} has element type {kind}; nnverify reads models of real-valued inputs "
                          f"({', '.join(_FLOAT_INPUTS)})")
@@ -233,15 +227,14 @@ class _Chain:
         """The node's attributes, once checked: refuse every attribute the loader does not read
         (``consumed_inputs`` is a legacy memory hint) and a node that its opset does not define as
         written (number of inputs, attribute names and types)."""
-        import onnx
-
+        onnx = api()
         unknown = sorted({a.name for a in node.attribute} - set(known) - {"consumed_inputs"})
         if unknown:
             read = ", ".join(sorted(known)) or "none"
             self.fail(node, f"attribute {unknown[0]!r} is not supported (nnverify reads: {read})")
         try:
-            schema = onnx.defs.get_schema(node.op_type, self.opset)
-        except onnx.defs.SchemaError:
+            schema = onnx.get_schema(node.op_type, self.opset)
+        except onnx.SchemaError:
             self.fail(node, f"is not an operator of opset {self.opset}")
         if not schema.min_input <= len(node.input) <= schema.max_input:
             self.fail(node, f"has {len(node.input)} inputs; at opset {self.opset} it takes {schema.min_input} "
@@ -253,7 +246,7 @@ class _Chain:
             if int(declared.type) != a.type:
                 got = onnx.AttributeProto.AttributeType.Name(a.type)
                 self.fail(node, f"attribute {a.name!r} is a {got}, {node.op_type} expects a {declared.type.name}")
-        return {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+        return {a.name: onnx.attribute_value(a) for a in node.attribute}
 
     def constant(self, node, name, value) -> np.ndarray:
         """A constant input as float64, refused unless that is exact and finite."""
@@ -301,7 +294,18 @@ class _Chain:
 
 
 def _evaluate(node, feeds, opset) -> list:
-    """The outputs of one node on constant inputs, by ONNX's reference runtime at the model's opset."""
+    """The outputs of one node on constant inputs: a ``Constant`` holding a tensor or numbers is read
+    as it is; any other node is run by ONNX's reference runtime at the model's opset."""
+    if node.op_type == "Constant" and len(node.attribute) == 1:
+        a = node.attribute[0]
+        value = api().attribute_value(a)
+        if a.name == "value":
+            return [api().to_array(value)]
+        if a.name in ("value_float", "value_floats"):
+            return [np.array(value, dtype=np.float32)]
+        if a.name in ("value_int", "value_ints"):
+            return [np.array(value, dtype=np.int64)]
+    api().full()
     from onnx import NodeProto, helper
     from onnx.reference import ReferenceEvaluator
 
