@@ -163,7 +163,7 @@ def bad_cases(tmp):
         "unsupported op": (soft, DATA / "test_small.vnnlib", "unsupported operator Softmax"),
         "dimension mismatch": (model, DATA / "test_prop.vnnlib", "declares 5 inputs but the model takes 1"),
         "missing props": (model, tmp / "none.yaml", "no such file"),
-        "wrong suffix": (model, DATA / "ground_truth.csv", "expected a .yaml, .yml or .vnnlib"),
+        "wrong suffix": (model, DATA / "ground_truth.csv", "expected a .yaml, .yml, .vnnlib or .vnnlib.gz"),
     }
     yaml_cases = {
         "lo > hi": ("[{name: a, inputs: [[1, 0]], output: {range: {output: 0, max: 1}}}]", "above upper bound"),

@@ -176,7 +176,7 @@ def test_map_output_is_checked_before_the_map(tmp_path, monkeypatch):
     line = one_error_line(run("map", model, props, "--x", "0", "--y", "1", "-o", tmp_path / "a.xyz"))
     assert "expected a .png, .pdf, .svg file, got '.xyz'" in line
     line = one_error_line(run("map", model, props, "--x", "0", "--y", "1", "-o", tmp_path / "no" / "a.png"))
-    assert "--output" in line and "cannot write here" in line
+    assert "--image" in line and "cannot write here" in line
 
 
 def test_jobs_above_the_core_count_are_capped_with_a_warning(monkeypatch):

@@ -206,7 +206,7 @@ def test_malformed_nodes_are_clear_errors(tmp_path):
     }
     for key, (nodes, inits, pattern) in cases.items():
         refused(write(tmp_path / f"{key}.onnx", nodes, inits), "'n'", pattern)
-    refused(write(tmp_path / "no_outputs.onnx", [N("Relu", ["x"], [])]), "(unnamed)", "no output")
+    refused(write(tmp_path / "no_outputs.onnx", [N("Relu", ["x"], [])]), "no node computes the output 'y'")
 
 
 def test_weights_must_be_exact_real_numbers(tmp_path):

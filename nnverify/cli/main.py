@@ -243,6 +243,10 @@ def _jobs(jobs, quiet):
     return jobs
 
 
+_OUTPUT_HELP = ("the model output (or any tensor) to verify, for a graph with several outputs (an exported "
+                "policy's actions, values, log-probabilities); nodes that do not feed it are not read")
+
+
 @main.command()
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.argument("props", type=click.Path(dir_okay=False))
@@ -271,8 +275,9 @@ def _jobs(jobs, quiet):
               help="write a VNN-COMP result file (unsat, sat with the counterexample, unknown, timeout); "
                    "implies --decide")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors (use the exit code or --json)")
+@click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
 def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, partial, seed,
-          jobs, json_path, vnncomp_path, quiet):
+          jobs, json_path, vnncomp_path, quiet, output):
     """Check every property of PROPS (.yaml, .yml or .vnnlib) on MODEL (.onnx).
 
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
@@ -284,7 +289,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
                          max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
                          complete=complete, partial=partial, seed=seed, jobs=_jobs(jobs, quiet)).validated()
-    net = nnverify.load_model(model)
+    net = nnverify.load_model(model, output=output)
     properties = nnverify.load_properties(props, net)  # loaded once: check_file takes them as they are
     progress = _Progress(not quiet)
     table = _Table([p.name for p in properties])
@@ -359,18 +364,18 @@ def _input_index(value: str, names: list, n: int, flag: str) -> int:
         raise OptionsError(str(e)) from None
 
 
-def _image_output(output) -> None:
-    """Refuse ``-o`` before the map is computed: an unknown image suffix, no matplotlib, or a path that
-    cannot be written."""
-    suffix = Path(output).suffix.lower()
+def _image_output(image) -> None:
+    """Refuse ``--image`` before the map is computed: an unknown image suffix, no matplotlib, or a path
+    that cannot be written."""
+    suffix = Path(image).suffix.lower()
     if suffix not in IMAGE_SUFFIXES:
-        raise OptionsError(f"--output {output}: expected a {', '.join(IMAGE_SUFFIXES)} file, got "
+        raise OptionsError(f"--image {image}: expected a {', '.join(IMAGE_SUFFIXES)} file, got "
                            f"{repr(suffix) if suffix else 'no suffix'}")
     try:
         import matplotlib  # noqa: F401
     except ImportError:
         raise OptionsError("drawing a map needs matplotlib: pip install matplotlib") from None
-    _writable(output, "--output")
+    _writable(image, "--image")
 
 
 @main.command("map")
@@ -385,15 +390,16 @@ def _image_output(output) -> None:
 @click.option("--timeout", type=_SECONDS, default=VerifyOptions.timeout, show_default=True, help="seconds")
 @click.option("--precision", type=_SHARE, default=1e-3, show_default=True,
               help="stop once the undecided share of the map is below this")
-@click.option("--output", "-o", type=click.Path(dir_okay=False), required=True,
+@click.option("--image", "-o", "image", type=click.Path(dir_okay=False), required=True,
               help="image to write (.png, .pdf, .svg)")
-def map_command(model, props, name, x, y, fix, method, timeout, precision, output):
+@click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
+def map_command(model, props, name, x, y, fix, method, timeout, precision, image, output):
     """Draw where PROPS' property is proved safe, proved violated or unknown over two inputs of MODEL,
     the other inputs fixed."""
     from nnverify.report.maps import UNKNOWN, VIOLATED, plot_map, violation_map
 
-    _image_output(output)
-    net = nnverify.load_model(model)
+    _image_output(image)
+    net = nnverify.load_model(model, output=output)
     properties, names = load_property_file(props, net)
     if name is None:
         prop = properties[0]
@@ -418,20 +424,21 @@ def map_command(model, props, name, x, y, fix, method, timeout, precision, outpu
     matplotlib.use("Agg")
     ax = plot_map(vmap, names=names or None)
     try:
-        ax.figure.savefig(output, dpi=150, bbox_inches="tight")
+        ax.figure.savefig(image, dpi=150, bbox_inches="tight")
     except OSError as e:
-        raise OptionsError(f"--output {output}: cannot write here ({e.strerror or e})") from None
+        raise OptionsError(f"--image {image}: cannot write here ({e.strerror or e})") from None
     label = [names[d] if names else f"input {d}" for d in dims]
     click.echo(f"{prop.name} over {label[0]} x {label[1]}: violated {vmap.area(VIOLATED):.2%}, "
                f"unknown {vmap.area(UNKNOWN):.2%}, safe {1 - vmap.area(VIOLATED) - vmap.area(UNKNOWN):.2%} "
-               f"({vmap.result.boxes} boxes, {vmap.result.seconds:.1f} s); wrote {output}")
+               f"({vmap.result.boxes} boxes, {vmap.result.seconds:.1f} s); wrote {image}")
 
 
 @main.command()
 @click.argument("model", type=click.Path(dir_okay=False))
-def info(model):
+@click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
+def info(model, output):
     """Print the layers, shapes and parameter count of MODEL."""
-    click.echo(describe(nnverify.load_model(model)))
+    click.echo(describe(nnverify.load_model(model, output=output)))
 
 
 if __name__ == "__main__":

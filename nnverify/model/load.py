@@ -9,17 +9,23 @@ from nnverify.errors import ModelError
 from nnverify.model.network import Network
 
 
-def load_model(model) -> Network:
-    """Load an ONNX file (path), a torch ``nn.Sequential``, or pass a ``Network`` through."""
+def load_model(model, output: str | None = None) -> Network:
+    """Load an ONNX file (path), a torch ``nn.Sequential``, or pass a ``Network`` through.
+
+    ``output`` names the ONNX output (or any tensor of the graph) to verify: needed when the graph has
+    several (an exported policy's actions, values and log-probabilities); the nodes that do not feed
+    it are not read."""
     if isinstance(model, Network):
         return model
+    if output is not None and not isinstance(model, (str, Path)):
+        raise ModelError("output= chooses an output of an ONNX file; this model is not one")
     if isinstance(model, (str, Path)):
         path = Path(model)
         if path.suffix.lower() != ".onnx":
             raise ModelError(f"{path}: expected an .onnx file (export torch models with torch.onnx.export)")
         from nnverify.model.onnx_loader import load_onnx
 
-        return load_onnx(path)
+        return load_onnx(path, output)
     torch = sys.modules.get("torch")
     if torch is not None and isinstance(model, torch.nn.Module):
         from nnverify.model.torch_loader import load_torch

@@ -36,6 +36,7 @@ class Network:
     input_name: str = "input"
     output_name: str = "output"
     source: str = ""
+    sha256: str = ""  #: the SHA-256 of the file it was read from (hex), or ""
     sizes: tuple = field(init=False, default=())
 
     def __post_init__(self):

@@ -36,17 +36,21 @@ _EXACT_FOLDS = frozenset({
 })
 
 
-def load_onnx(path) -> Network:
+def load_onnx(path, output: str | None = None) -> Network:
+    """The network of an ONNX file, from its input to ``output``: the graph's one output when it has
+    one, else the output (or any tensor) of that name. Nodes that do not feed it are dropped unread
+    (a policy's value head, its log-probabilities, dead branches)."""
     path = Path(path)
     model = _read(path)
     graph = model.graph
+    out = _chosen_output(path, graph, output)
+    nodes = _feeding(graph.node, out)
     consts = _initializers(path, graph)
     x, shape = _the_input(path, graph, consts)
     chain = _Chain(path, x.name, shape, _opset(path, model), model.functions)
     _single_assignment(path, graph)
-    for node in graph.node:
+    for node in nodes:
         chain.step(node, consts)
-    out = graph.output[0].name
     if chain.cur != out:
         why = "is a constant: it does not depend on the input" if out in consts else "is not the end of the layer chain"
         raise ModelError(f"{path}: the graph output {out!r} {why}")
@@ -58,7 +62,7 @@ def load_onnx(path) -> Network:
         layers = simplify(layers)
     except ModelError as e:
         raise ModelError(f"{path}: fusing consecutive affine layers: {e}") from None
-    return Network(layers, chain.shape0, x.name, out, str(path))
+    return Network(layers, chain.shape0, x.name, out, str(path), _sha256(path))
 
 
 def _read(path):
@@ -75,12 +79,50 @@ def _read(path):
     graph = model.graph
     if not graph.node:
         raise ModelError(f"{path}: not a readable ONNX model (the graph has no nodes)")
-    if len(graph.output) != 1:
-        raise ModelError(f"{path}: the graph must have exactly one output, it has {len(graph.output)}")
+    if not graph.output:
+        raise ModelError(f"{path}: the graph has no output")
     if graph.sparse_initializer:
         names = [t.values.name for t in graph.sparse_initializer]
         raise ModelError(f"{path}: sparse initializers ({names}) are not supported; store the weights densely")
     return model
+
+
+def _sha256(path) -> str:
+    """The file's SHA-256, which ties a report to the exact model it checked."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _chosen_output(path, graph, output) -> str:
+    """The name of the tensor to verify: ``output``, or the graph's only output."""
+    names = [o.name for o in graph.output]
+    listed = ", ".join(repr(n) for n in names)
+    produced = {o for node in graph.node for o in node.output if o} | {t.name for t in graph.initializer}
+    if output is None:
+        if len(names) != 1:
+            raise ModelError(f"{path}: the graph has {len(names)} outputs ({listed}); choose the one to verify "
+                             "with --output NAME (load_model(path, output=NAME))")
+        output = names[0]
+    elif output not in names and output not in produced:
+        raise ModelError(f"{path}: no output or tensor named {output!r}; the graph's outputs are {listed}")
+    if output not in produced and output not in {i.name for i in graph.input}:
+        raise ModelError(f"{path}: no node computes the output {output!r}")
+    return output
+
+
+def _feeding(nodes, out) -> list:
+    """The nodes that ``out`` depends on, in the graph's order."""
+    needed, keep = {out}, []
+    for node in reversed(nodes):
+        if any(o in needed for o in node.output):
+            keep.append(node)
+            needed.update(i for i in node.input if i)
+    return keep[::-1]
 
 
 def _opset(path, model) -> int:
@@ -204,7 +246,10 @@ class _Chain:
             self.fail(node, f"uses the running tensor {self.cur!r} more than once (x {op} x); "
                             "only one input of a node may depend on the model input")
         if op not in OPS:
-            hint = " (export the logits, without the final Softmax)" if op in ("Softmax", "LogSoftmax") else ""
+            hint = ""
+            if op in ("Softmax", "LogSoftmax", "ArgMax") and node.input:  # a policy head: verify the logits
+                hint = (f" (comparisons of its outputs are those of its input, the logits: verify that tensor with "
+                        f"--output {node.input[0]})")
             self.fail(node, f"unsupported operator {op}{hint}; supported: {', '.join(sorted(OPS))}")
         if len([o for o in node.output if o]) > 1 and op != "Dropout":
             bn = op == "BatchNormalization"

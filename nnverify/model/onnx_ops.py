@@ -236,6 +236,19 @@ def _op_identity(chain, node, pos, args, attrs):
     pass
 
 
+_REAL_TYPES = {1: "FLOAT", 10: "FLOAT16", 11: "DOUBLE", 16: "BFLOAT16"}  # TensorProto.DataType codes
+
+
+def _op_cast(chain, node, pos, args, attrs):
+    """A cast of the running tensor to a floating-point type (SB3's ``obs.float()``): the identity in
+    the real-number semantics nnverify verifies (the rounding of a float32 inference is not modelled
+    anywhere). A cast to an integer or boolean type rounds or thresholds the values: refused."""
+    to = attrs.get("to")
+    if to not in _REAL_TYPES:
+        chain.fail(node, f"casts to element type {to}, not to a floating-point type (FLOAT, DOUBLE, FLOAT16, "
+                         "BFLOAT16); a cast to integers rounds the values, which nnverify does not bound")
+
+
 EITHER_SIDE = frozenset({"Gemm", "MatMul", "Add", "Sub", "Mul", "Div"})
 # operator -> (handler, the attributes it reads or knows to be harmless)
 OPS = {
@@ -255,5 +268,6 @@ OPS = {
     "Squeeze": (_op_squeeze, {"axes"}),
     "Unsqueeze": (_op_unsqueeze, {"axes"}),
     "Identity": (_op_identity, set()),
+    "Cast": (_op_cast, {"to", "saturate", "round_mode"}),
     "Dropout": (_op_dropout, {"ratio", "is_test", "seed"}),
 }

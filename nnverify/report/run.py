@@ -11,6 +11,8 @@ from nnverify.report.result import Status, StopReason
 from nnverify.search.engine import VerifyOptions, verify
 from nnverify.spec.yaml_file import load_properties
 
+SCHEMA_VERSION = 2  #: of the JSON report (2: schema, nnverify and model identification, folded outputs)
+
 
 @dataclass(frozen=True, eq=False)
 class Report:
@@ -22,6 +24,8 @@ class Report:
     options: VerifyOptions
     results: tuple
     interrupted: bool = False
+    model_sha256: str = ""  #: the SHA-256 of the model file, when it was read from one
+    model_output: str = ""  #: the name of the model output verified
 
     @property
     def exit_code(self) -> int:
@@ -35,8 +39,14 @@ class Report:
         return 0
 
     def to_json(self) -> dict:
+        from nnverify import __version__
+
         return {
+            "schema_version": SCHEMA_VERSION,
+            "nnverify_version": __version__,
             "model": self.model,
+            "model_sha256": self.model_sha256 or None,
+            "model_output": self.model_output or None,
             "properties_file": self.properties_file,
             "method": self.options.method,
             "options": asdict(self.options),
@@ -84,7 +94,7 @@ def check_file(model, properties, options: VerifyOptions | None = None, on_resul
         interrupted = True
     return Report(_label(model) if model_name is None else model_name,
                   _label(properties) if properties_name is None else properties_name,
-                  opts, tuple(results), interrupted)
+                  opts, tuple(results), interrupted, net.sha256, net.output_name)
 
 
 def _label(source) -> str:

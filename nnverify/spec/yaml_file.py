@@ -419,8 +419,9 @@ def load_properties(path, net) -> tuple:
 
 
 def load_property_file(path, net):
-    """``(properties, input_names)`` of a ``.yaml``/``.yml`` or ``.vnnlib`` file, read once and checked
-    against ``net``'s sizes; ``input_names`` is what a YAML file declares ([] for none, or for VNN-LIB)."""
+    """``(properties, input_names)`` of a ``.yaml``/``.yml`` or ``.vnnlib`` file (or ``.vnnlib.gz``, as
+    VNN-COMP ships them), read once and checked against ``net``'s sizes; ``input_names`` is what a YAML
+    file declares ([] for none, or for VNN-LIB)."""
     from nnverify.spec.vnnlib import read_vnnlib
 
     path = Path(path)
@@ -428,10 +429,10 @@ def load_property_file(path, net):
     names = []
     if suffix in (".yaml", ".yml"):
         props, names = _read_yaml(path, net.n_inputs, net.n_outputs)
-    elif suffix == ".vnnlib":
+    elif suffix == ".vnnlib" or path.name.lower().endswith(".vnnlib.gz"):
         props = read_vnnlib(path, net.n_inputs, net.n_outputs)
     else:
-        raise PropertyError(f"{path}: expected a .yaml, .yml or .vnnlib property file")
+        raise PropertyError(f"{path}: expected a .yaml, .yml, .vnnlib or .vnnlib.gz property file")
     for p in props:
         try:
             p.check_model(net)

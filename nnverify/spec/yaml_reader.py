@@ -23,15 +23,22 @@ MAX_VALUES = 10_000_000  #: input bounds and conditions read from one file, afte
 
 def read_text(path) -> str:
     """The text of a property file, or a PropertyError naming it: missing, unreadable, too large or
-    not UTF-8 (a byte-order mark is allowed)."""
+    not UTF-8 (a byte-order mark is allowed). A ``.gz`` file is decompressed (at most MAX_FILE_BYTES
+    of it)."""
     path = Path(path)
     try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
+        if path.suffix.lower() == ".gz":
+            import gzip
+
+            with gzip.open(path, "rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
+        else:
+            with open(path, "rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise PropertyError(f"{path}: no such file") from None
-    except OSError as e:
-        raise PropertyError(f"{path}: cannot read the file ({e.strerror or e})") from None
+    except (OSError, EOFError) as e:  # gzip.BadGzipFile is an OSError; a truncated file an EOFError
+        raise PropertyError(f"{path}: cannot read the file ({getattr(e, 'strerror', None) or e})") from None
     if len(data) > MAX_FILE_BYTES:
         raise PropertyError(f"{path}: the file is larger than {MAX_FILE_BYTES} bytes, the most a property "
                             "file may hold (nnverify.spec.yaml_reader.MAX_FILE_BYTES)")
