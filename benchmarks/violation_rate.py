@@ -52,14 +52,17 @@ def paper_shaped(seed=0) -> Network:
     return Network(tuple(layers))
 
 
-def cases():
+def cases(study=False):
     out = []
     for policy in ("safe_ppo", "unsafe_ppo"):
         path = RETRACTION / "policies" / f"{policy}.onnx"
         if path.exists():
             net = nnverify.load_model(path)
             props = {p.name: p for p in nnverify.load_properties(RETRACTION / "properties.yaml", net)}
-            out.append((f"{policy} T1L", net, props["T1L"]))
+            for name in (props if study else ["T1L"]):
+                out.append((f"{policy} {name}", net, props[name]))
+    if study:
+        return out
     net = paper_shaped()
     lo, hi = -np.ones(8), np.ones(8)
     lo[0] = hi[0] = 1.0  # one input fixed, as the paper's phase flag
@@ -96,29 +99,40 @@ def main(argv=None):
     ap.add_argument("--times", default="5,10", help="comma-separated time budgets in seconds")
     ap.add_argument("--only", default="", help="run the cases whose name contains this")
     ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--study", action="store_true", help="every property of the retraction study's two policies")
+    ap.add_argument("--new-only", action="store_true", help="only the new bookkeeping (no baseline column)")
     a = ap.parse_args(argv)
     times = [float(t) for t in a.times.split(",")]
     print(f"{'case':<16} {'MC share':>18} {'s':>4}  {'whole boxes [lower, upper] gap':<40} "
           f"{'partial [lower, upper] gap':<40} ratio")
     ratios = []
-    for name, net, prop in cases():
+    gaps = []
+    for name, net, prop in cases(a.study):
         if a.only not in name:
             continue
         p, se = monte_carlo(net, prop)
         for t in times:
             row = []
             for new in (False, True):  # the old bookkeeping (whole boxes, output relaxed), then the new
+                if a.new_only and not new:
+                    row.append((None, True))
+                    continue
                 opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=new, fold=new)
                 r = nnverify.verify(net, prop, opts).violation_rate
                 ok = r.lower - 4 * se <= p <= r.upper + 4 * se
                 row.append((r, ok))
             (w, wok), (q, qok) = row
-            ratio = w.gap / q.gap if q.gap > 0 else float("inf")
-            ratios.append(ratio)
-            print(f"{name:<16} {p:>10.5f} ±{4 * se:.5f} {t:>4.0f}  "
-                  f"[{w.lower:.5f}, {w.upper:.5f}] {w.gap:.5f} {'ok' if wok else 'MISS':<4}     "
-                  f"[{q.lower:.5f}, {q.upper:.5f}] {q.gap:.5f} {'ok' if qok else 'MISS':<4}     {ratio:.1f}x",
-                  flush=True)
+            gaps.append(q.gap)
+            old = f"{'-':<40}"
+            if w is not None:
+                ratio = w.gap / q.gap if q.gap > 0 else float("inf")
+                ratios.append(ratio)
+                old = f"[{w.lower:.5f}, {w.upper:.5f}] {w.gap:.5f} {'ok' if wok else 'MISS':<4}    "
+            print(f"{name:<16} {p:>10.5f} ±{4 * se:.5f} {t:>4.0f}  {old} "
+                  f"[{q.lower:.5f}, {q.upper:.5f}] {q.gap:.5f} {'ok' if qok else 'MISS':<4}     "
+                  f"{f'{ratio:.1f}x' if w is not None else ''}", flush=True)
+    if gaps:
+        print(f"new bookkeeping: max gap {max(gaps):.5f}, mean {np.mean(gaps):.5f} over {len(gaps)} runs")
     if ratios:
         print(f"gap ratio whole / partial: median {np.median(ratios):.1f}x over {len(ratios)} runs")
 

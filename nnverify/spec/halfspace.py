@@ -184,8 +184,12 @@ def fast_shares_below(A, C, lower, upper) -> np.ndarray:
     out = np.zeros(n)
     with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
         ok, beta, s, s_err = _prepare(A, C, lower, upper)
+        kept = None
         for drop in FLOAT_DROPS:
-            out = np.maximum(out, _shares(ok, beta, s, s_err, drop))
+            now = _kept(beta, drop)
+            fresh = ok if kept is None else ok & np.any(now != kept, axis=1)  # the same coefficients: same bound
+            out = np.maximum(out, _shares(fresh, beta, s, s_err, drop))
+            kept = now
     return np.where(np.isfinite(out), out, 0.0)
 
 
@@ -215,11 +219,17 @@ def _prepare(A, C, lower, upper):
     return ok & np.isfinite(s) & np.isfinite(s_err), beta, s, s_err
 
 
+def _kept(beta, drop: float) -> np.ndarray:
+    """The coefficients that enter the vertex sum: at least ``drop`` of the largest, the first
+    ``FLOAT_DIMS`` of them."""
+    return (beta > 0) & (beta >= drop * beta[:, :1]) & (np.arange(beta.shape[1]) < FLOAT_DIMS)
+
+
 def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
     """The lower bounds of :func:`fast_shares_below` with coefficients below ``drop`` of the largest
-    (and beyond ``FLOAT_DIMS``) moved to the constant."""
+    (and beyond ``FLOAT_DIMS``) moved to the constant (0 for the rows ``ok`` leaves out)."""
     n, d = beta.shape
-    keep = (beta > 0) & (beta >= drop * beta[:, :1]) & (np.arange(d) < FLOAT_DIMS)
+    keep = _kept(beta, drop)
     dropped = np.where(keep, 0.0, beta).sum(axis=1)
     s = s - dropped
     s_low = np.nextafter(s - (s_err + gamma(d + 2) * (np.abs(s) + dropped)), -np.inf)
