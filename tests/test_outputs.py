@@ -163,3 +163,21 @@ def test_gzipped_vnnlib_files_are_read(tmp_path):
     broken.write_bytes(b"not gzip")
     with pytest.raises(Exception, match="cannot read the file"):
         load_property_file(broken, net)
+
+
+def test_verify_checkpoint_records_each_bracket(tmp_path):
+    from helpers import DATA
+
+    from nnverify import VerifyOptions
+    from nnverify.training import verify_checkpoint
+
+    logged = {}
+    report = verify_checkpoint(DATA.parent.parent / "examples" / "tiny" / "policy.onnx",
+                               DATA.parent.parent / "examples" / "tiny" / "props.yaml",
+                               VerifyOptions(timeout=5, jobs=1), record=logged.__setitem__, save_to=tmp_path / "r")
+    names = [r.name for r in report.results]
+    assert set(logged) == {f"verify/{n}/{k}" for n in names for k in ("lower", "upper", "gap", "violated")}
+    for r in report.results:
+        assert logged[f"verify/{r.name}/lower"] == r.violation_rate.lower
+        assert logged[f"verify/{r.name}/violated"] == (1.0 if r.status.value == "violated" else 0.0)
+    assert (tmp_path / "r" / "report.json").exists()

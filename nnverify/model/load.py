@@ -9,16 +9,16 @@ from nnverify.errors import ModelError
 from nnverify.model.network import Network
 
 
-def load_model(model, output: str | None = None) -> Network:
-    """Load an ONNX file (path), a torch ``nn.Sequential``, or pass a ``Network`` through.
+def load_model(model, output=None, example_input=None) -> Network:
+    """Load an ONNX file (path), a torch module (an ``nn.Sequential`` directly; any other traceable
+    module through ONNX, given ``example_input``; a Stable-Baselines3 algorithm or policy as its
+    decision network), or pass a ``Network`` through.
 
     ``output`` names the ONNX output (or any tensor of the graph) to verify: needed when the graph has
     several (an exported policy's actions, values and log-probabilities); the nodes that do not feed
-    it are not read."""
+    it are not read. For a torch module with several outputs, their index."""
     if isinstance(model, Network):
         return model
-    if output is not None and not isinstance(model, (str, Path)):
-        raise ModelError("output= chooses an output of an ONNX file; this model is not one")
     if isinstance(model, (str, Path)):
         path = Path(model)
         if path.suffix.lower() != ".onnx":
@@ -27,8 +27,8 @@ def load_model(model, output: str | None = None) -> Network:
 
         return load_onnx(path, output)
     torch = sys.modules.get("torch")
-    if torch is not None and isinstance(model, torch.nn.Module):
+    if torch is not None and (isinstance(model, torch.nn.Module) or hasattr(model, "policy")):
         from nnverify.model.torch_loader import load_torch
 
-        return load_torch(model)
+        return load_torch(model, example_input, output)
     raise ModelError(f"cannot load a model from {type(model).__name__}: give an .onnx path or a torch module")

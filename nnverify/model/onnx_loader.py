@@ -44,8 +44,8 @@ def load_onnx(path, output: str | None = None) -> Network:
     model = _read(path)
     graph = model.graph
     out = _chosen_output(path, graph, output)
-    nodes = _feeding(graph.node, out)
     consts = _initializers(path, graph)
+    nodes = _feeding(_static_shapes(model, consts), out)
     x, shape = _the_input(path, graph, consts)
     chain = _Chain(path, x.name, shape, _opset(path, model), model.functions)
     _single_assignment(path, graph)
@@ -113,6 +113,36 @@ def _chosen_output(path, graph, output) -> str:
     if output not in produced and output not in {i.name for i in graph.input}:
         raise ModelError(f"{path}: no node computes the output {output!r}")
     return output
+
+
+def _static_shapes(model, consts) -> list:
+    """The graph's nodes, with every ``Shape`` of a tensor off the input's path whose shape ONNX's
+    shape inference fixes (every dimension known) replaced by that constant: the branch it measured
+    is then not read. (Torch's exporter measures a distribution's scale that way to broadcast the mean
+    of a deterministic action.)"""
+    nodes = list(model.graph.node)
+    inputs = {i.name for i in model.graph.input}
+    shapes = [n for n in nodes if n.op_type == "Shape" and n.input and n.input[0] not in inputs]
+    if not shapes:
+        return nodes
+    try:
+        onnx = api().full()
+        inferred = onnx.shape_inference.infer_shapes(model, strict_mode=False, data_prop=True)
+    except Exception:
+        return nodes
+    known = {}
+    for v in [*inferred.graph.value_info, *inferred.graph.output, *inferred.graph.input]:
+        t = v.type.tensor_type
+        if t.HasField("shape") and all(d.HasField("dim_value") and d.dim_value > 0 for d in t.shape.dim):
+            known[v.name] = [int(d.dim_value) for d in t.shape.dim]
+    out = []
+    for n in nodes:
+        src = n.input[0] if n.op_type == "Shape" and n.input else None
+        if n in shapes and src in known and not n.attribute and n.output and n.output[0]:
+            consts[n.output[0]] = np.array(known[src], dtype=np.int64)
+        else:
+            out.append(n)
+    return out
 
 
 def _feeding(nodes, out) -> list:
@@ -247,7 +277,7 @@ class _Chain:
                             "only one input of a node may depend on the model input")
         if op not in OPS:
             hint = ""
-            if op in ("Softmax", "LogSoftmax", "ArgMax") and node.input:  # a policy head: verify the logits
+            if op in ("Softmax", "LogSoftmax", "ArgMax", "ReduceLogSumExp") and node.input:  # a policy head: the logits
                 hint = (f" (comparisons of its outputs are those of its input, the logits: verify that tensor with "
                         f"--output {node.input[0]})")
             self.fail(node, f"unsupported operator {op}{hint}; supported: {', '.join(sorted(OPS))}")

@@ -236,6 +236,20 @@ def _op_identity(chain, node, pos, args, attrs):
     pass
 
 
+def _op_expand(chain, node, pos, args, attrs):
+    """``Expand`` of the running tensor to a constant shape it already has (broadcasting that does not
+    repeat a value): the identity. Any real expansion repeats values: refused."""
+    shape = [int(v) for v in np.asarray(args[1]).reshape(-1)]
+    try:
+        out = list(np.broadcast_shapes(tuple(chain.shape), tuple(shape)))
+    except ValueError:
+        out = None
+    if out is None or math.prod(out) != chain.size:
+        chain.fail(node, f"expands a tensor of shape {chain.shape} to {shape}, which repeats its values; "
+                         "nnverify reads expansions that keep the number of values only")
+    chain.shape = out
+
+
 _REAL_TYPES = {1: "FLOAT", 10: "FLOAT16", 11: "DOUBLE", 16: "BFLOAT16"}  # TensorProto.DataType codes
 
 
@@ -269,5 +283,6 @@ OPS = {
     "Unsqueeze": (_op_unsqueeze, {"axes"}),
     "Identity": (_op_identity, set()),
     "Cast": (_op_cast, {"to", "saturate", "round_mode"}),
+    "Expand": (_op_expand, set()),
     "Dropout": (_op_dropout, {"ratio", "is_test", "seed"}),
 }

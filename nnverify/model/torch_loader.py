@@ -1,8 +1,15 @@
-"""Read a torch ``nn.Sequential`` (nested too) into the explicit network model.
+"""Read a torch module into the explicit network model.
 
-Only modules that compute what their class says are read: a subclass that overrides ``forward``, a
-module with forward hooks or a Dropout in training mode is refused, since its output is not that of
-the layer read here.
+An ``nn.Sequential`` (nested too) of the layers nnverify knows is read directly. Only modules that
+compute what their class says are read that way: a subclass that overrides ``forward``, a module with
+forward hooks or a Dropout in training mode is refused, since its output is not that of the layer
+read here.
+
+Any other module (a CleanRL ``Agent``'s actor, a residual block, a module with its own ``forward``)
+is read through ONNX: exported with ``torch.onnx.export`` (the TorchScript exporter, in evaluation
+mode, constants folded) for an ``example_input``, to a temporary file that the ONNX loader reads
+with every check it makes. A Stable-Baselines3 algorithm or policy is read as the network its
+deterministic decision comes from (:mod:`nnverify.model.sb3_policy`).
 """
 
 from __future__ import annotations
@@ -85,7 +92,70 @@ def _layers(name, leaf) -> list:
     return [simple[kind]()] if kind in simple else []
 
 
-def load_torch(module) -> Network:
+def load_torch(module, example_input=None, output=None) -> Network:
+    """The network of a torch module (see the module docstring); ``example_input`` (a tensor or array
+    of the input's shape, batch included) is needed for modules that are not a plain
+    ``nn.Sequential``; ``output`` picks an output of a module with several (its index, or the
+    ONNX name ``output_<i>``)."""
+    from torch import nn
+
+    from nnverify.model.sb3_policy import decision_network, is_sb3
+
+    if is_sb3(module):
+        head, example, _ = decision_network(module)
+        return _via_onnx(head, example if example_input is None else example_input, output,
+                         type(getattr(module, "policy", module)).__name__)
+    if isinstance(module, nn.Sequential) and output is None:
+        try:
+            return _sequential(module)
+        except ModelError:
+            if example_input is None:
+                raise
+    if example_input is None:
+        raise ModelError(f"torch model {type(module).__name__}: not an nn.Sequential of Linear and activation "
+                         "layers; give an example input to read it through ONNX: load_model(module, example_input)")
+    return _via_onnx(module, example_input, output, type(module).__name__)
+
+
+def _via_onnx(module, example_input, output, label) -> Network:
+    """``module`` exported to ONNX for ``example_input`` and read back by the ONNX loader."""
+    import tempfile
+    import warnings
+    from dataclasses import replace
+    from pathlib import Path
+
+    import torch
+
+    from nnverify.model.onnx_loader import load_onnx
+
+    x = torch.as_tensor(np.asarray(example_input) if not isinstance(example_input, torch.Tensor) else example_input)
+    x = x.to(torch.float32)
+    with torch.no_grad():
+        y = module(x)
+    n_out = len(y) if isinstance(y, (tuple, list)) else 1
+    names = ["output"] if n_out == 1 else [f"output_{i}" for i in range(n_out)]
+    if isinstance(output, int):
+        if not 0 <= output < n_out:
+            raise ModelError(f"torch model {label}: output {output} of {n_out}")
+        output = names[output]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.onnx"
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.onnx.export(module, (x,), str(path), input_names=["input"], output_names=names,
+                                  dynamo=False, do_constant_folding=True)
+        except Exception as e:  # untraceable control flow, unsupported operators
+            raise ModelError(f"torch model {label}: torch.onnx.export failed ({type(e).__name__}: "
+                             f"{str(e)[:200]})") from None
+        try:
+            net = load_onnx(path, output)
+        except ModelError as e:
+            raise ModelError(f"torch model {label} (read through ONNX): {str(e).replace(str(path) + ': ', '')}") from None
+    return replace(net, source=label, sha256="")
+
+
+def _sequential(module) -> Network:
     layers = []
     for name, leaf in _leaves(module):
         layers += _layers(name, leaf)
