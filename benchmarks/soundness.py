@@ -2458,14 +2458,15 @@ def z_sets(prop, kind, m, tight):
     low, high = _IMAGE[kind]
     out = []
     for A, b, strict in unsafe_sets(prop):
-        rows, rhs, keep = [], [], True
+        rows, rhs, stricts, keep = [], [], [], True
         for a, bv, s in zip(A, b, strict):
             nz = np.flatnonzero(a)
             if nz.size == 0:
                 continue  # constant rows are decided by the property itself
-            if nz.size == 2 and bv == 0 and a[nz[0]] == -a[nz[1]]:
+            if nz.size == 2 and bv == 0 and a[nz[0]] == -a[nz[1]]:  # exact on z, strict or not
                 rows.append(a.copy())
                 rhs.append(0.0)
+                stricts.append(bool(s))
                 continue
             if nz.size != 1:
                 return None
@@ -2481,7 +2482,8 @@ def z_sets(prop, kind, m, tight):
                 lo, hi = _inverse_bracket(kind, T)
                 row[j] = 1.0
                 rows.append(row)
-                rhs.append(lo if tight else hi)
+                rhs.append(lo if tight else hi)  # strictly inside / outside: closed either way
+                stricts.append(False)
             else:  # unsafe f(z_j) >= T (or >)
                 if T <= low:
                     continue
@@ -2492,9 +2494,10 @@ def z_sets(prop, kind, m, tight):
                 row[j] = -1.0
                 rows.append(row)
                 rhs.append(-hi if tight else -lo)
+                stricts.append(False)
         if keep:
             A2 = np.array(rows, dtype=np.float64).reshape(-1, m)
-            out.append((A2, np.array(rhs, dtype=np.float64), np.zeros(A2.shape[0], dtype=bool)))
+            out.append((A2, np.array(rhs, dtype=np.float64), np.array(stricts, dtype=bool)))
     return out
 
 
@@ -2514,7 +2517,7 @@ def judge_fold_rows(case, net, prop, kind):
         if q.A.shape != p.A.shape:
             case.unsound(f"fold: an alternative of {p.A.shape[0]} rows became {q.A.shape[0]}")
             return folded
-        for a, bv, s, a2, b2 in zip(p.A, p.b, p.strict, q.A, q.b):
+        for a, bv, a2, b2 in zip(p.A, p.b, q.A, q.b):
             slack = float(folded.slack[k])
             k += 1
             nz = np.flatnonzero(a)
@@ -2592,7 +2595,7 @@ def judge_fold_boxes(case, net, enet, prop, los, his, n_boxes=6):
                     dims = np.flatnonzero(shi > slo)
                     if not _mc_ok(Property("s", (Box(slo, shi),), prop.unsafe), dims):
                         continue
-                    n = case.opts["mc"]
+                    n = case.opts["mc_smooth"]
                     U = slo + rng.random((n, slo.size)) * (shi - slo)
                     U = np.clip(U, slo, shi)
                     c2 = judge_points(enet, sets, U)
@@ -2611,6 +2614,16 @@ def _fold_net(rng, d, n_out, kind, regime, hidden):
     if hidden == "mixed":
         specs = [s if s[0] not in ("leaky",) else ("relu",) for s in specs]
     return specs + [(kind,)]
+
+
+def _restrict(rng, prop):
+    """Sometimes the same rows with strictness drawn at random (as VNN-LIB's ``<`` and ``<=`` give)."""
+    if rng.random() >= 0.2:
+        return prop, False
+    from nnverify.spec import Polytope
+
+    polys = tuple(Polytope(p.A, p.b, rng.random(p.b.size) < 0.5) for p in prop.unsafe)
+    return Property(prop.name, prop.domain, polys), True
 
 
 def case_fold(case):
@@ -2641,6 +2654,7 @@ def case_fold(case):
         x0 = np.clip(X[i], los.min(axis=0), his.max(axis=0))
         j = int(rng.integers(n_out))
         t = float(net(x0[None])[0, j])
+        t = t if np.isfinite(t) else 0.5
         cond, ckind = (InRange(j, None, t) if rng.random() < 0.5 else InRange(j, t, None)), "tie"
         r = np.abs(x0) * float(rng.choice([0.0, 1e-15, 1e-9]))
         boxes = [(x0 - r, x0 + r)]
@@ -2650,17 +2664,19 @@ def case_fold(case):
     prop = case.call("Property.of", Property.of, "p", tuple(Box(lo, hi) for lo, hi in boxes), cond, n_out)
     if prop is None:
         return
-    judge_fold_rows(case, net, prop, kind)
-    judge_fold_boxes(case, net, enet, prop, los, his)
-    kw = verify_options(case, relu_only=False)
-    if rng.random() < 0.1:
-        kw["fold"] = False
-    relu_inner = all(s[0] in ("dense", "relu") for s in specs[:-1])
-    if relu_inner and d <= 3 and rng.random() < 0.15:
-        kw.update(complete=True, max_depth=int(rng.integers(0, 4)), method=str(rng.choice(["interval", "crown"])))
+    prop, case.info["strictness"] = _restrict(rng, prop)
     smooth_inside = any(s[0] in ("tanh", "sigmoid") for s in specs[:-1])
     if not smooth_inside:  # one smooth unit per output: exact samples are cheap enough for a real test
         case.opts = dict(case.opts, mc_smooth=case.opts["mc"])
+    folded = judge_fold_rows(case, net, prop, kind)
+    judge_fold_boxes(case, net, enet, prop, los, his)
+    kw = verify_options(case, relu_only=False)
+    relu_inner = all(s[0] in ("dense", "relu") for s in specs[:-1])
+    if folded is not None and not np.any(folded.slack) and relu_inner and d <= 3 and rng.random() < 0.3:
+        # comparisons only: folded exactly, the MILP decides the boxes left at max_depth
+        kw.update(complete=True, max_depth=int(rng.integers(0, 4)), method=str(rng.choice(["interval", "crown"])))
+    elif rng.random() < 0.1:
+        kw["fold"] = False
     extra = sample_union(rng, los, his, case.opts["verified_pts"], np.flatnonzero(np.any(his - los > 0, axis=0))) \
         if np.any(his - los > 0) else los.copy()
     extra = np.concatenate([extra] + [corners_faces(rng, lo, hi, 2, 4, 8) for lo, hi in boxes])
@@ -2701,13 +2717,17 @@ def case_foldexact(case):
     prop = case.call("Property.of", Property.of, "p", tuple(Box(lo, hi) for lo, hi in boxes), cond, n_out)
     if prop is None:
         return
-    judge_fold_rows(case, net, prop, kind)
+    prop, case.info["strictness"] = _restrict(rng, prop)
+    folded = judge_fold_rows(case, net, prop, kind)
     ivs = [(f2q(lo[0]), f2q(hi[0])) for lo, hi in boxes]
     tight, loose = z_sets(prop, kind, n_out, True), z_sets(prop, kind, n_out, False)
     truth_in = pwl_share(inner, tight, ivs) if tight is not None else None
     truth_out = pwl_share(inner, loose, ivs) if loose is not None else None
     kw = verify_options(case, relu_only=False)
-    if rng.random() < 0.1:
+    relu_inner = all(s[0] in ("dense", "relu") for s in specs[:-1])
+    if folded is not None and not np.any(folded.slack) and relu_inner and rng.random() < 0.3:
+        kw.update(complete=True, max_depth=int(rng.integers(0, 4)), method=str(rng.choice(["interval", "crown"])))
+    elif rng.random() < 0.1:
         kw["fold"] = False
     extra = corners_faces(rng, los[0], his[0], case.opts["verified_pts"], 4)
     res = judge_verify(case, net, enet, prop, kw, extra_points=extra, check_rate_mc=truth_in is None)
@@ -2716,7 +2736,8 @@ def case_foldexact(case):
             case.add("inconclusive", "no exact share (too many pieces)")
         return
     r = res.violation_rate
-    tag = f"verify[{kw.get('method')}{', decide' if kw.get('decide') else ''}{', fold=False' if kw.get('fold') is False else ''}]"
+    tag = (f"verify[{kw.get('method')}{', decide' if kw.get('decide') else ''}{', complete' if kw.get('complete') else ''}"
+           f"{', fold=False' if kw.get('fold') is False else ''}]")
     case.info["share"] = (float(truth_in[0]), float(truth_out[0]))
     if f2q(r.lower) > truth_out[0]:
         case.unsound(f"{tag}: lower {r.lower!r} above the exact share, at most {float(truth_out[0])!r}")

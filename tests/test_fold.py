@@ -8,7 +8,7 @@ from helpers import random_net, uniform
 
 from nnverify import verify
 from nnverify.bounds import get_method
-from nnverify.model.network import Dense, Network, Sigmoid, Tanh
+from nnverify.model.network import Dense, Network, ReLU, Sigmoid, Tanh
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.fold import _above, _below, fold
 from nnverify.spec import Argmax, Box, Greater, InRange, Linear, Property
@@ -144,3 +144,15 @@ def test_threshold_exactly_at_a_tie_is_not_proved_safe():
     mp.mp.dps = 60
     exact_violates = mp.tanh(mp.mpf(0.5)) > mp.mpf(t)  # the unsafe set is y > t
     assert not (safe[0] and exact_violates) and not (violated[0] and not exact_violates)
+
+
+def test_a_tie_on_the_folded_inputs_is_confirmed_exactly(rng):
+    # two identical output rows: y_1 == y_0 everywhere, which violates y_1 > y_0; floating point
+    # cannot confirm a tie, exact arithmetic on the network without its tanh can
+    W1 = rng.normal(size=(4, 2))
+    row = rng.normal(size=(1, 4))
+    layers = (Dense(W1, np.zeros(4)), ReLU(), Dense(np.vstack([row, row]), np.zeros(2)))
+    prop = _prop(Greater(1, 0), d=2, m=2)
+    for net in (Network(layers), Network(layers + (Tanh(),))):
+        r = verify(net, prop, timeout=5, jobs=1)
+        assert r.status.value == "violated" and r.counterexample is not None

@@ -48,16 +48,19 @@ class CompiledProperty:
     trivial: Status | None  #: VERIFIED or VIOLATED when decided without bounds, else None
     slack: np.ndarray = None  #: (r,) what a proof of safety adds to each row (folded thresholds), else 0
     folded: str = ""  #: the name of the output activation folded into the rows, or ""
+    inner: object = None  #: with ``folded``, the network the rows are on (the given one without its last layer)
+    unsafe: tuple = ()  #: with ``folded``, the unsafe polytopes on ``inner``'s outputs
 
     @classmethod
     def of(cls, net, prop: Property, folding: bool = True, exact_safety: bool = False) -> CompiledProperty:
         """``prop``'s unsafe set as margin rows of ``net``'s outputs; with ``folding``, of the inputs of
         its last layer where that is exact (:mod:`nnverify.search.fold`), unless ``exact_safety`` asks
         for rows whose safety needs no slack (the MILP's) and a threshold would need one."""
-        polys, slack, folded = prop.unsafe, None, ""
+        polys, slack, folded, inner = prop.unsafe, None, "", None
         restated = fold(net, prop) if folding else None
         if restated is not None and not (exact_safety and np.any(restated.slack)):
             net, polys, slack, folded = restated.net, restated.unsafe, restated.slack, restated.activation
+            inner = net
         m = net.n_outputs
         A = np.vstack([p.A for p in polys]) if polys else np.zeros((0, m))
         b = np.concatenate([p.b for p in polys]) if polys else np.zeros(0)
@@ -71,7 +74,7 @@ class CompiledProperty:
         trivial = Status.VERIFIED if not polys else Status.VIOLATED if min(sizes) == 0 else None
         layers = margin_layers(net, A, b) if A.shape[0] else None
         slack = np.zeros(A.shape[0]) if slack is None else slack
-        return cls(A, b, strict, layers, groups, member, trivial, slack, folded)
+        return cls(A, b, strict, layers, groups, member, trivial, slack, folded, inner, polys if folded else ())
 
     def classify(self, margin_lower, margin_upper):
         """Per box: (safe, violated) masks from the margin bounds (n, r). A closed row (``m <= 0``

@@ -102,6 +102,9 @@ class VerifyOptions:
             raise OptionsError(f"max_depth must be a whole number >= 0, got {self.max_depth}")
         if not (0 <= self.precision <= 1):
             raise OptionsError(f"precision must lie in [0, 1], got {self.precision}")
+        for name in ("decide", "keep_boxes", "complete", "partial", "fold"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OptionsError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
             raise OptionsError(f"jobs must be a whole number >= 1 (or None for every core), got {self.jobs}")
         for name, least in (("batch_size", 1), ("samples", 0), ("seed", 0), ("max_frontier", 1)):

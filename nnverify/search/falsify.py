@@ -54,11 +54,20 @@ class Falsifier:
         self.exact_ok = exact.supported(net.layers)
         self.exact_small = exact.supported(net.layers, exact.CONFIRM_PARAMS)
         self.exact_tries = EXACT_TRIES
+        # with a folded output activation (nnverify.search.fold), a tie on its inputs is decided exactly
+        # on the network without it: its violation-side rows imply the original ones (for confirming a
+        # violation only; a point that does not violate them may still violate the original property)
+        self.exact_folded = bool(compiled.folded) and not self.exact_ok and exact.supported(compiled.inner.layers)
 
     # ---- the sound check ----
     def violates_exactly(self, x) -> bool:
         """The point ``x`` violates, in exact rational arithmetic (only where ``self.exact_ok``)."""
         return exact.violates(self.prop.unsafe, exact.forward(self.net.layers, x))
+
+    def violates_folded(self, x) -> bool:
+        """The point ``x`` violates the folded rows on the network without its output activation, in
+        exact rational arithmetic (only where ``self.exact_folded``): then it violates the property."""
+        return exact.violates(self.compiled.unsafe, exact.forward(self.compiled.inner.layers, x))
 
     def confirm(self, x):
         """Keep the first point of ``x`` (n, d) that provably violates, as the counterexample."""
@@ -77,11 +86,11 @@ class Falsifier:
             ok = np.flatnonzero(sure)
             if ok.size and self.exact_small:  # and, for a small network, the exact evaluation too
                 ok = ok[:1] if self.violates_exactly(pts[ok[0]]) else ok[:0]
-            elif not ok.size and self.exact_tries > 0 and self.exact_ok:
+            elif not ok.size and self.exact_tries > 0 and (self.exact_ok or self.exact_folded):
                 # floating point cannot tell (a tie): decide a few candidates exactly
                 for k in range(min(pts.shape[0], 4)):
                     self.exact_tries -= 1
-                    if self.violates_exactly(pts[k]):
+                    if self.violates_exactly(pts[k]) if self.exact_ok else self.violates_folded(pts[k]):
                         ok = np.array([k])
                         break
         if ok.size:

@@ -15,9 +15,11 @@ can be verified on its pre-activations ``z``: the unsafe rows of a property beco
   theta_lo`` (rounded up) the original row is excluded, so a proof of safety asks for that much more;
   :class:`~nnverify.search.compiled.CompiledProperty` charges it.
 
-Rows of any other shape (two outputs with other weights, three outputs), a threshold outside the
-activation's open image and rows whose right-hand side is not a float division that can be bracketed
-leave the property as it is: the activation is then relaxed like any other layer. Counterexamples
+Rows of any other shape (two outputs with other weights, three outputs), a threshold at or outside
+the ends of the activation's open image (``±1`` for tanh, ``0`` and ``1`` for sigmoid) and a threshold
+that cannot be bracketed leave the property as it is: the activation is then relaxed like any other
+layer. (A sigmoid threshold below the smallest normal, ``2.2e-308``, cannot be: the sound rule widens
+by that much. Near the image's ends the bracket is sound but wide, about ``16u / s'(theta)``.) Counterexamples
 are still confirmed on the whole network and the original property.
 
 :data:`FOLDS` maps the layer kinds that can be folded to their rule; an order-preserving but not
