@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from nnverify.search.engine import VerifyOptions
 from nnverify.training import DEFAULT_OPTIONS, verify_checkpoint
@@ -22,7 +23,9 @@ class VerifyCallback(BaseCallback):
     ``properties`` and record the brackets with SB3's logger (``verify/<property>/lower`` ...; they
     reach TensorBoard and CSV at the next dump). With ``save_dir``, each check saves the model
     (``step_<n>.zip``) beside its JSON report (``step_<n>/report.json``). ``history`` keeps
-    ``(num_timesteps, report)`` for every check."""
+    ``(num_timesteps, report)`` for every check. When the training environment is wrapped in a
+    ``VecNormalize``, its current statistics are put in front of the policy (properties are on raw
+    observations)."""
 
     def __init__(self, properties, every: int = 10_000, options: VerifyOptions | None = None,
                  save_dir=None, prefix: str = "verify", verbose: int = 0):
@@ -50,8 +53,9 @@ class VerifyCallback(BaseCallback):
         if self.save_dir is not None:
             folder = Path(self.save_dir) / f"step_{step}"
             self.model.save(str(Path(self.save_dir) / f"step_{step}.zip"))
+        normalize = unwrap_vec_normalize(self.training_env) if self.training_env is not None else None
         report = verify_checkpoint(self.model, self.properties, self.options, record=self.logger.record,
-                                   prefix=self.prefix, save_to=folder)
+                                   prefix=self.prefix, save_to=folder, normalize=normalize)
         self.history.append((step, report))
         self._last = step
         if self.verbose:

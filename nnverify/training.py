@@ -26,13 +26,14 @@ DEFAULT_OPTIONS = VerifyOptions(timeout=10.0, jobs=1)  #: a training loop's budg
 
 
 def verify_checkpoint(model, properties, options: VerifyOptions | None = None, record=None, prefix: str = "verify",
-                      example_input=None, save_to=None) -> Report:
+                      example_input=None, save_to=None, normalize=None) -> Report:
     """Verify ``model`` (a :class:`~nnverify.Network`, an ONNX path, a torch module with
-    ``example_input``, an SB3 algorithm or policy) on ``properties`` (a property file's path, or
+    ``example_input``, an SB3 algorithm or policy; behind the observation normalisation
+    ``normalize``, see :func:`~nnverify.load_model`) on ``properties`` (a property file's path, or
     :class:`~nnverify.Property` values); call ``record(key, value)`` for each logged number (see the
     module docstring); with ``save_to`` (a directory), write the JSON report there as
     ``report.json``. Returns the report."""
-    net = load_model(model, example_input=example_input)
+    net = load_model(model, example_input=example_input, normalize=normalize)
     report = check_file(net, properties, options or DEFAULT_OPTIONS, model_name=_label(model))
     if record is not None:
         for key, value in scalars(report, prefix).items():

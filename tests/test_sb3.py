@@ -193,3 +193,24 @@ def test_a_cleanrl_agent_and_a_module_with_its_own_forward_load(rng):
         load_model(own)
     net = load_model(own, example_input=torch.zeros(1, 4))
     assert np.allclose(net(x), own(torch.tensor(x, dtype=torch.float32)).detach().numpy(), atol=1e-5)
+
+
+def test_vecnormalize_statistics_go_in_front_of_the_policy(tmp_path, rng):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from nnverify import VerifyOptions
+    from nnverify.sb3 import VerifyCallback
+
+    venv = VecNormalize(make_vec_env("CartPole-v1", n_envs=1, seed=0), clip_obs=5.0)
+    model = sb3.PPO("MlpPolicy", venv, device="cpu", seed=0, n_steps=64, batch_size=32, n_epochs=1)
+    props = tmp_path / "p.yaml"
+    props.write_text("properties:\n  - name: left\n    inputs: [[-1, 1], [-1, 1], [-0.2, 0.2], [-1, 1]]\n"
+                     "    output: {greater: {output: 0, than: 1}}\n")
+    cb = VerifyCallback(str(props), every=64, options=VerifyOptions(timeout=1, jobs=1))
+    model.learn(64, callback=cb)
+    assert cb.history
+    raw = rng.normal(size=(20, 4)) * 3
+    net = load_model(model, normalize=venv)
+    want = _normalised(model, load_model(model)(venv.normalize_obs(raw.astype(np.float32)).astype(np.float64)))
+    assert np.allclose(_normalised(model, net(raw)), want, atol=1e-5)

@@ -9,14 +9,27 @@ from nnverify.errors import ModelError
 from nnverify.model.network import Network
 
 
-def load_model(model, output=None, example_input=None) -> Network:
+def load_model(model, output=None, example_input=None, normalize=None) -> Network:
     """Load an ONNX file (path), a torch module (an ``nn.Sequential`` directly; any other traceable
     module through ONNX, given ``example_input``; a Stable-Baselines3 algorithm or policy as its
     decision network), or pass a ``Network`` through.
 
     ``output`` names the ONNX output (or any tensor of the graph) to verify: needed when the graph has
     several (an exported policy's actions, values and log-probabilities); the nodes that do not feed
-    it are not read. For a torch module with several outputs, their index."""
+    it are not read. For a torch module with several outputs, their index.
+
+    ``normalize`` puts an observation normalisation in front, exactly: a Stable-Baselines3
+    ``VecNormalize`` or ``(mean, var[, clip[, eps]])`` (:mod:`nnverify.model.normalize`), so that
+    properties are stated on raw observations."""
+    net = _load(model, output, example_input)
+    if normalize is None:
+        return net
+    from nnverify.model.normalize import with_normalization
+
+    return with_normalization(net, normalize)
+
+
+def _load(model, output, example_input) -> Network:
     if isinstance(model, Network):
         return model
     if isinstance(model, (str, Path)):
