@@ -22,6 +22,7 @@ from nnverify.bounds import compute_bounds
 from nnverify.errors import NNVerifyError
 from nnverify.model import Network, load_model
 from nnverify.report.maps import ViolationMap, violation_map
+from nnverify.report.progress import ProgressBar
 from nnverify.report.result import Result, Status, StopReason
 from nnverify.report.run import Report, check_file
 from nnverify.search.engine import VerifyOptions, verify
@@ -29,7 +30,7 @@ from nnverify.spec import Box, Property
 from nnverify.spec.yaml_file import load_properties
 
 __all__ = [
-    "Box", "NNVerifyError", "Network", "Property", "Report", "Result", "Status", "StopReason", "VerifyOptions",
+    "Box", "NNVerifyError", "Network", "ProgressBar", "Property", "Report", "Result", "Status", "StopReason", "VerifyOptions",
     "ViolationMap", "check_file", "compute_bounds", "load_model", "load_properties", "verify", "violation_map",
 ]
 __version__ = "0.1.0"

@@ -181,3 +181,20 @@ def test_verify_checkpoint_records_each_bracket(tmp_path):
         assert logged[f"verify/{r.name}/lower"] == r.violation_rate.lower
         assert logged[f"verify/{r.name}/violated"] == (1.0 if r.status.value == "violated" else 0.0)
     assert (tmp_path / "r" / "report.json").exists()
+
+
+def test_the_progress_bar_draws_on_any_stream_and_clears():
+    import io
+
+    from nnverify import ProgressBar
+
+    out = io.StringIO()
+    bar = ProgressBar(stream=out)
+    update = bar.for_property("p")
+    update(0.1, 10, 0.5)  # within the first second: nothing
+    assert out.getvalue() == ""
+    update(0.5, 100, 1.5)
+    assert out.getvalue().startswith("\rp") and "50.00% resolved" in out.getvalue()
+    bar.clear()
+    assert out.getvalue().endswith("\r") and not bar.drawn
+    assert ProgressBar(enabled=False).for_property("p") is None

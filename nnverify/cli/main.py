@@ -30,7 +30,6 @@ import os
 import signal
 import sys
 import threading
-import time
 import traceback
 import warnings
 from pathlib import Path
@@ -41,6 +40,7 @@ import nnverify
 from nnverify.bounds import METHODS
 from nnverify.errors import NNVerifyError, OptionsError, PropertyError
 from nnverify.model.network import describe
+from nnverify.report.progress import ProgressBar
 from nnverify.report.result import Status, StopReason
 from nnverify.report.run import check_file
 from nnverify.report.vnncomp import result_text
@@ -76,35 +76,9 @@ class _Table:
         return "  ".join(str(c).ljust(w) if i < 3 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, self.widths)))
 
 
-class _Progress:
-    """A one-line progress bar on stderr, drawn only on a terminal and only once a run is long."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
-        self.drawn = False
-        self.last = 0.0
-
-    def for_property(self, name):
-        if not self.enabled:
-            return None
-
-        def update(done, boxes, seconds):
-            now = time.monotonic()
-            if seconds < 1.0 or now - self.last < 0.2:
-                return
-            self.last = now
-            filled = int(30 * min(max(done, 0.0), 1.0))
-            bar = "#" * filled + "-" * (30 - filled)
-            click.echo(f"\r{name[:30]:<30} [{bar}] {100 * done:6.2f}% resolved  {boxes:>10} boxes  {seconds:6.1f}s",
-                       nl=False, err=True)
-            self.drawn = True
-
-        return update
-
-    def clear(self):
-        if self.drawn:
-            click.echo("\r" + " " * 100 + "\r", nl=False, err=True)
-            self.drawn = False
+def _Progress(enabled: bool) -> ProgressBar:
+    """The CLI's bar: on stderr, only on a terminal."""
+    return ProgressBar(enabled and sys.stderr.isatty())
 
 
 # ---- the entry point: every outcome is an exit code and at most one line on stderr ----
