@@ -198,3 +198,41 @@ def test_the_progress_bar_draws_on_any_stream_and_clears():
     bar.clear()
     assert out.getvalue().endswith("\r") and not bar.drawn
     assert ProgressBar(enabled=False).for_property("p") is None
+
+
+@pytest.mark.parametrize("case", ["clip_both", "clip_lo", "clip_hi", "max_const", "min_const_first", "clip_attr"])
+def test_clip_max_min_with_constants_are_exact(tmp_path, rng, case):
+    from nnverify import compute_bounds
+
+    W = rng.normal(size=(3, 4)).astype(np.float32)
+    c = rng.normal(size=4).astype(np.float32)
+    lo, hi = np.array(-0.3, np.float32), np.array(0.45, np.float32)
+    N = helper.make_node
+    opset = 13
+    inits = {"W": W}
+    if case == "clip_both":
+        tail, inits = [N("Clip", ["h", "lo", "hi"], ["y"])], {**inits, "lo": lo, "hi": hi}
+    elif case == "clip_lo":
+        tail, inits = [N("Clip", ["h", "lo"], ["y"])], {**inits, "lo": lo}
+    elif case == "clip_hi":
+        tail, inits = [N("Clip", ["h", "", "hi"], ["y"])], {**inits, "hi": hi}
+    elif case == "max_const":
+        tail, inits = [N("Max", ["h", "c"], ["y"])], {**inits, "c": c}
+    elif case == "min_const_first":
+        tail, inits = [N("Min", ["c", "h"], ["y"])], {**inits, "c": c}
+    else:
+        tail, opset = [N("Clip", ["h"], ["y"], min=-0.3, max=0.45)], 6
+    nodes = [N("MatMul", ["x", "W"], ["h"]), *tail]
+    graph = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 4])],
+                              [onnx.numpy_helper.from_array(np.asarray(v), name=k) for k, v in inits.items()])
+    path = tmp_path / f"{case}.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)]), str(path))
+    net = load_model(path)
+    for _ in range(20):
+        x = rng.normal(size=3).astype(np.float32).astype(np.float64)
+        assert np.allclose(net(x), reference_output(path, x, [1, 3]), atol=1e-5)
+    box_lo, box_hi = -np.ones(3), np.ones(3)
+    b_lo, b_hi = compute_bounds(net, box_lo, box_hi, method="crown")
+    y = net(box_lo + 2 * rng.random((2000, 3)))
+    assert np.all(b_lo <= y.min(axis=0)) and np.all(y.max(axis=0) <= b_hi)

@@ -236,6 +236,61 @@ def _op_identity(chain, node, pos, args, attrs):
     pass
 
 
+def _clamp(chain, node, lo, hi):
+    """``min(max(x, lo), hi)`` element-wise (``lo``/``hi`` flat vectors, or None for no bound) as a
+    chain of exact layers: ``max(x, lo) = lo + relu(x - lo)``, ``min(x, hi) = hi - relu(hi - x)`` and
+    both ``hi - relu(hi - lo - relu(x - lo))``. The one rounded quantity, ``hi - lo``, carries its
+    error (half an ulp) as the bias error of its layer."""
+    n = chain.size
+    eye = np.eye(chain.square(node, np.ones(n)).size)
+    if lo is not None and hi is not None:
+        if np.any(lo > hi):
+            chain.fail(node, "has a lower bound above its upper bound")
+        span = hi - lo
+        chain.add(node, Dense, eye, -lo)
+        chain.add(node, ReLU)
+        chain.add(node, Dense, -eye, span, None, np.abs(span) * (U * SLACK) + TINY)
+        chain.add(node, ReLU)
+        chain.add(node, Dense, -eye, hi)
+    elif lo is not None:
+        chain.add(node, Dense, eye, -lo)
+        chain.add(node, ReLU)
+        chain.add(node, Dense, eye, lo)
+    elif hi is not None:
+        chain.add(node, Dense, -eye, hi)
+        chain.add(node, ReLU)
+        chain.add(node, Dense, -eye, hi)
+
+
+def _op_clip(chain, node, pos, args, attrs):
+    """``Clip(x, min, max)`` (inputs since opset 11, attributes before): :func:`_clamp`."""
+    if chain.opset < 11:
+        lo, hi = attrs.get("min"), attrs.get("max")
+    else:
+        lo = None if len(args) < 2 or args[1] is None else args[1]
+        hi = None if len(args) < 3 or args[2] is None else args[2]
+    bounds = []
+    for v in (lo, hi):
+        if v is None:
+            bounds.append(None)
+            continue
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        if v.size != 1:
+            chain.fail(node, f"min and max must be scalars, got {v.size} values")
+        bounds.append(None if np.isinf(v[0]) else np.full(chain.size, v[0]))
+    _clamp(chain, node, *bounds)
+
+
+def _op_max_min(chain, node, pos, args, attrs):
+    """``Max``/``Min`` of the running tensor and constants (their own maximum/minimum, exact, broadcast
+    to it): :func:`_clamp` with one side."""
+    consts = [chain.broadcast(node, a) for i, a in enumerate(args) if i != pos]
+    if not consts:
+        return  # Max(x) is x
+    c = np.max(consts, axis=0) if node.op_type == "Max" else np.min(consts, axis=0)
+    _clamp(chain, node, c if node.op_type == "Max" else None, c if node.op_type == "Min" else None)
+
+
 def _op_expand(chain, node, pos, args, attrs):
     """``Expand`` of the running tensor to a constant shape it already has (broadcasting that does not
     repeat a value): the identity. Any real expansion repeats values: refused."""
@@ -263,7 +318,7 @@ def _op_cast(chain, node, pos, args, attrs):
                          "BFLOAT16); a cast to integers rounds the values, which nnverify does not bound")
 
 
-EITHER_SIDE = frozenset({"Gemm", "MatMul", "Add", "Sub", "Mul", "Div"})
+EITHER_SIDE = frozenset({"Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Max", "Min"})
 # operator -> (handler, the attributes it reads or knows to be harmless)
 OPS = {
     "Gemm": (_op_gemm, {"alpha", "beta", "transA", "transB", "broadcast"}),
@@ -284,5 +339,8 @@ OPS = {
     "Identity": (_op_identity, set()),
     "Cast": (_op_cast, {"to", "saturate", "round_mode"}),
     "Expand": (_op_expand, set()),
+    "Clip": (_op_clip, {"min", "max"}),
+    "Max": (_op_max_min, set()),
+    "Min": (_op_max_min, set()),
     "Dropout": (_op_dropout, {"ratio", "is_test", "seed"}),
 }
