@@ -352,6 +352,53 @@ def _image_output(image) -> None:
     _writable(image, "--image")
 
 
+@main.command("study")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out", type=click.Path(file_okay=False), required=True,
+              help="folder of the results (one file per pair) and the summary")
+@click.option("--resume/--no-resume", default=True, show_default=True,
+              help="keep the results already in --out that were made with the same options")
+@click.option("--method", default=VerifyOptions.method, show_default=True, type=click.Choice(sorted(METHODS)))
+@click.option("--timeout", type=_SECONDS, default=VerifyOptions.timeout, show_default=True,
+              help="seconds per property and model")
+@click.option("--precision", type=_SHARE, default=VerifyOptions.precision, show_default=True,
+              help="stop once upper - lower violation rate <= this")
+@click.option("--max-boxes", type=click.IntRange(min=1), default=None, help="boxes per pair")
+@click.option("--decide", is_flag=True, help="stop each pair at the first counterexample or the proof")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, help="processes per pair")
+@click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
+@click.option("--quiet", "-q", is_flag=True, help="print nothing but errors")
+def study_command(paths, out, resume, method, timeout, precision, max_boxes, decide, jobs, output, quiet):
+    """Verify every property of PROPS (the last path) on every MODEL (the others), resumably: each
+    pair's result is stored in --out as it is known, and a rerun computes only what is missing.
+
+    Exit code: 0 all verified, 1 some pair violated, 3 otherwise (unknown, an error, interrupted),
+    2 bad input."""
+    from nnverify.study import study
+
+    if len(paths) < 2:
+        raise OptionsError("study needs at least one model and a property file: nnverify study MODEL... PROPS --out DIR")
+    *models, props = paths
+    opts = VerifyOptions(method=method, timeout=timeout, precision=precision, max_boxes=max_boxes, decide=decide,
+                         jobs=_jobs(jobs, quiet)).validated()
+
+    def on_entry(e):
+        if quiet:
+            return
+        if e.error:
+            click.echo(f"{e.model}  {e.property}  error: {_one_line(e.error)}")
+            return
+        rate = e.result["violation_rate"]
+        note = "  (stored)" if e.reused else ""
+        click.echo(f"{e.model}  {e.property}  {e.status}  [{rate['lower']:.4g}, {rate['upper']:.4g}]{note}")
+
+    report = study(models, props, out, opts, resume=resume, on_entry=on_entry, output=output)
+    if not quiet:
+        click.echo(f"{len(report.entries)} pairs, {report.computed} computed now; summary: {Path(out) / 'summary.md'}"
+                   + ("  (interrupted)" if report.interrupted else ""))
+    sys.exit(report.exit_code)
+
+
 @main.command("map")
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.argument("props", type=click.Path(dir_okay=False))
