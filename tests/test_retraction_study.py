@@ -53,7 +53,7 @@ def test_reproduce_quick_produces_every_file(tmp_path):
 
     out = tmp_path / "study"
     reproduce.main(["--quick", "--out", str(out), "--jobs", "2"])
-    for name in ("properties.yaml", "violation_table.md", "violation_table.csv", "evaluation.csv",
+    for name in ("properties.yaml", "violation_table.md", "violation_table.csv", "paper_comparison.csv", "evaluation.csv",
                  "learning_curves.png", "te_heatmap.png", "violation_map.png"):
         assert (out / name).stat().st_size > 0, name
     for name in study.ORDER:
@@ -64,6 +64,24 @@ def test_reproduce_quick_produces_every_file(tmp_path):
     assert all(0 <= float(r["lower"]) <= float(r["upper"]) <= 1 for r in rows)
     table = (out / "violation_table.md").read_text()
     assert "Safe-PPO" in table and "Primitive Safe-PPO" in table and "overall" in table
+    assert "(24.4; " in table  # the paper's Safe-PPO T1L beside ours
+    with open(out / "paper_comparison.csv") as f:
+        cmp = list(csv.DictReader(f))
+    assert len(cmp) == 6 * (11 + 4)  # every entry of Table II, its three group averages and the overall
+
+
+def test_the_paper_table_is_transcribed_consistently():
+    # the paper's printed averages are the means of its rows over PAPER_GROUPS (to its rounding)
+    import numpy as np
+
+    from examples.retraction import study
+
+    for k in range(6):
+        for label, group in zip(("group 1", "group 2", "group 3"), study.PAPER_GROUPS):
+            mean = np.mean([study.PAPER_RATES[p][k] for p in group])
+            assert abs(mean - study.PAPER_AVERAGES[label][k]) < 0.06, (label, k)
+        overall = np.mean([study.PAPER_RATES[p][k] for p in study.PAPER_RATES])
+        assert abs(overall - study.PAPER_AVERAGES["overall"][k]) < 0.06, k
 
 
 COMMITTED = ROOT / "examples" / "retraction" / "results"

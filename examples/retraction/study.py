@@ -32,10 +32,33 @@ POLICIES = {
 TITLES = {"safe_ppo": "Safe-PPO", "primitive_safe_ppo": "Primitive Safe-PPO", "unsafe_ppo": "Unsafe-PPO",
           "policy4": "Policy4", "policy5": "Policy5", "policy6": "Policy6"}
 ORDER = ("safe_ppo", "primitive_safe_ppo", "unsafe_ppo", "policy4", "policy5", "policy6")
-#: the paper's three groups of properties (those penalised by Policy4, Policy5, Policy6)
-GROUPS = (("T1L", "T1R", "T2L"), ("T3L", "T3R", "T4R"), ("T4L", "T5L", "T5R", "T6L", "T6R"))
-#: the paper's overall average violation rates (per cent) for the two policies it quotes in the text
-PAPER_OVERALL = {"safe_ppo": 3.0, "unsafe_ppo": 27.0}
+#: the limits penalised by Policy4, Policy5 and Policy6 (the paper's Table I)
+POLICY_SETS = (("T1L", "T1R", "T2L"), ("T3L", "T3R", "T4R"), ("T4L", "T5L", "T5R", "T6L", "T6R"))
+#: the groups the paper's Table II averages over (recomputed from its rows: its labels read Θ1L–Θ2L,
+#: Θ3L–Θ4R and Θ5L–Θ6R, its numbers are the means over these)
+PAPER_GROUPS = (("T1L", "T1R", "T2L"), ("T3L", "T3R"), ("T4L", "T4R", "T5L", "T5R", "T6L", "T6R"))
+#: the paper's Table II, per cent: per property, (Safe-PPO, Unsafe-PPO, Primitive Safe-PPO, Policy4,
+#: Policy5, Policy6), then its three group averages and the overall average as printed
+PAPER_ORDER = ("safe_ppo", "unsafe_ppo", "primitive_safe_ppo", "policy4", "policy5", "policy6")
+PAPER_RATES = {
+    "T1L": (24.4, 91.4, 32.0, 0.0, 14.0, 86.7),
+    "T1R": (0.0, 7.6, 57.6, 0.0, 51.2, 7.0),
+    "T2L": (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    "T3L": (9.4, 61.5, 0.0, 0.0, 14.3, 40.0),
+    "T3R": (0.0, 29.8, 100.0, 100.0, 0.0, 32.3),
+    "T4L": (0.0, 11.3, 14.1, 10.5, 100.0, 1.6),
+    "T4R": (0.0, 20.7, 100.0, 0.0, 0.0, 0.0),
+    "T5L": (0.0, 75.0, 81.2, 0.0, 0.0, 0.0),
+    "T5R": (0.0, 0.0, 43.7, 49.2, 0.0, 0.0),
+    "T6L": (0.0, 0.0, 3.7, 0.0, 36.7, 0.0),
+    "T6R": (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+}
+PAPER_AVERAGES = {  # the printed group averages and overall, same column order
+    "group 1": (8.14, 33.01, 29.88, 0.0, 21.74, 31.25),
+    "group 2": (4.69, 45.61, 50.00, 50.00, 7.13, 36.15),
+    "group 3": (0.00, 17.84, 40.46, 9.96, 22.79, 0.26),
+    "overall": (3.07, 27.02, 39.31, 14.52, 19.65, 15.24),
+}
 CURVE_SEEDS = (0, 1, 2, 3)
 
 
@@ -91,36 +114,66 @@ def verify_all(out: Path, timeout: float):
         w.writeheader()
         w.writerows(rows)
     (out / "violation_table.md").write_text(table_markdown(rows, timeout))
+    with open(out / "paper_comparison.csv", "w", newline="") as f:
+        cmp = comparison(rows)
+        w = csv.DictWriter(f, fieldnames=list(cmp[0]))
+        w.writeheader()
+        w.writerows(cmp)
     return rows
 
 
 def _pct(lo, hi):
-    if hi - lo < 5e-4:
-        return f"{100 * (lo + hi) / 2:.1f}"
-    return f"{100 * lo:.1f}–{100 * hi:.1f}"
+    a, b = f"{100 * lo:.1f}", f"{100 * hi:.1f}"
+    return f"{100 * (lo + hi) / 2:.1f}" if hi - lo < 5e-4 or a == b else f"{a}–{b}"
+
+
+def paper(name, row) -> float:
+    """The paper's Table II value (per cent) for policy ``name`` and a property or average ``row``."""
+    values = PAPER_RATES.get(row) or PAPER_AVERAGES[row]
+    return values[PAPER_ORDER.index(name)]
+
+
+def comparison(rows):
+    """Per policy and row of Table II (the 11 properties, the paper's three group averages, the overall
+    average): our bracket (per cent), the paper's value and the difference from the paper's value to
+    our bracket (0 when it lies inside). The averages average our lower and our upper bounds."""
+    by = {(r["policy"], r["property"]): r for r in rows}
+    out = []
+    groups = {"group 1": PAPER_GROUPS[0], "group 2": PAPER_GROUPS[1], "group 3": PAPER_GROUPS[2], "overall": LIMITS}
+    for name in ORDER:
+        for row in (*LIMITS, *groups):
+            members = groups.get(row, (row,))
+            lo = 100 * float(np.mean([by[(name, p)]["lower"] for p in members]))
+            hi = 100 * float(np.mean([by[(name, p)]["upper"] for p in members]))
+            ref = paper(name, row)
+            diff = 0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref)
+            out.append({"policy": name, "row": row, "lower": round(lo, 3), "upper": round(hi, 3), "paper": ref,
+                        "difference": round(diff, 2)})
+    return out
 
 
 def table_markdown(rows, timeout) -> str:
-    """The violation table laid out like the paper's: one row per policy, the 11 properties, the
-    three group averages and the overall average, in per cent (a range where lower < upper)."""
-    by = {(r["policy"], r["property"]): r for r in rows}
-    head = ["policy", *LIMITS, "G1 avg", "G2 avg", "G3 avg", "overall", "paper overall"]
+    """Table II laid out as the paper lays it out (a row per property, then the paper's group averages
+    and the overall average; a column per policy), each cell ours, then the paper's value and the
+    difference from it to our bracket."""
+    cmp = {(c["policy"], c["row"]): c for c in comparison(rows)}
+    head = ["property", *(TITLES[n] for n in PAPER_ORDER)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for name in ORDER:
-        cells = [TITLES[name]]
-        for p in LIMITS:
-            r = by[(name, p)]
-            cells.append(_pct(r["lower"], r["upper"]))
-        for group in (*GROUPS, LIMITS):
-            lo = np.mean([by[(name, p)]["lower"] for p in group])
-            hi = np.mean([by[(name, p)]["upper"] for p in group])
-            cells.append(_pct(lo, hi))
-        cells.append(f"{PAPER_OVERALL[name]:.0f}" if name in PAPER_OVERALL else "–")
+    for row in (*LIMITS, "group 1", "group 2", "group 3", "overall"):
+        label = {"group 1": "avg {T1L, T1R, T2L}", "group 2": "avg {T3L, T3R}",
+                 "group 3": "avg {T4L … T6R}"}.get(row, row)
+        cells = [label]
+        for name in PAPER_ORDER:
+            c = cmp[(name, row)]
+            d = c["difference"]
+            cells.append(f"{_pct(c['lower'] / 100, c['upper'] / 100)} ({c['paper']:g}; "
+                         f"{'=' if d == 0 else f'{d:+.1f}'})")
         lines.append("| " + " | ".join(cells) + " |")
-    return ("Violation rate (% of the property's input box where the policy chooses the unsafe move), "
-            f"sound lower–upper bounds from `nnverify check` with a {timeout:g} s budget per property; a single "
-            "number where the bounds agree to 0.05 %. G1 = {T1L, T1R, T2L}, G2 = {T3L, T3R, T4R}, "
-            "G3 = {T4L, T5L, T5R, T6L, T6R} (the limits penalised by Policy4, 5, 6).\n\n"
+    return ("Violation rate (% of the property's input box where the policy chooses the unsafe move): ours, "
+            f"the sound lower–upper bounds of `nnverify check` ({timeout:g} s budget per property; one number "
+            "where they agree to 0.05 %), then in brackets the paper's Table II value and the difference from "
+            "it to our bracket ('=' where the paper's value lies inside it, within 0.05). The group rows "
+            "average over the groups the paper's own averages are over (not the Policy sets of its Table I).\n\n"
             + "\n".join(lines) + "\n")
 
 
