@@ -55,5 +55,5 @@ def test_a_vecnormalize_like_object_and_bad_statistics(rng):
     assert np.allclose(load_model(net, normalize=VecNormalize())(x), net(x / np.sqrt(4 + 1e-8)), atol=1e-12)
     with pytest.raises(ModelError, match="3 and 3 values for a network of 4 inputs"):
         with_normalization(net, (np.zeros(3), np.ones(3)))
-    with pytest.raises(ModelError, match="var \\+ eps > 0"):
+    with pytest.raises(ModelError, match="var \\+ eps"):
         with_normalization(net, (np.zeros(4), -np.ones(4)))

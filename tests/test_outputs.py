@@ -118,7 +118,7 @@ def test_cast_to_a_float_type_is_the_identity(tmp_path, rng, to, ok):
                  nodes[1]]
     path = onnx_model(tmp_path / "c.onnx", nodes, {"W": W}, [1, 3], out_shape=[1, 2])
     if not ok:
-        with pytest.raises(ModelError, match="not to a floating-point type"):
+        with pytest.raises(ModelError, match="casts to element type"):
             load_model(path)
         return
     net = load_model(path)

@@ -57,9 +57,12 @@ def with_normalization(net: Network, source) -> Network:
     if mean.shape != (d,) or var.shape != (d,):
         raise ModelError(f"normalisation statistics of {mean.size} and {var.size} values for a network of {d} inputs")
     eps = float(eps)
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(var + eps > 0)):
-        raise ModelError("normalisation statistics must be finite, with var + eps > 0")
-    s = 1.0 / np.sqrt(var + eps)
+    with np.errstate(over="ignore"):
+        total = var + eps
+        s = 1.0 / np.sqrt(total)
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(total)) and np.all(total > 0)
+            and np.all(s >= 2.0**-1000) and np.all(np.isfinite(s))):
+        raise ModelError("normalisation statistics must be finite, with 0 < var + eps < 1e300")
     bias = -mean * s
     layers = [Dense(np.diag(s), bias, w_err=8 * U * np.abs(s), b_err=16 * U * np.abs(bias) + 2.0**-1074)]
     if clip is not None and np.isfinite(clip):

@@ -127,8 +127,13 @@ def _static_shapes(model, consts) -> list:
         return nodes
     try:
         onnx = api().full()
-        inferred = onnx.shape_inference.infer_shapes(model, strict_mode=False, data_prop=True)
-    except Exception:
+        clean = onnx.ModelProto()
+        clean.CopyFrom(model)
+        del clean.graph.value_info[:]  # the file's own shape annotations are not trusted: inferred afresh
+        for o in clean.graph.output:
+            o.type.tensor_type.ClearField("shape")
+        inferred = onnx.shape_inference.infer_shapes(clean, strict_mode=True, data_prop=True)
+    except Exception:  # inference is an aid: without it (or when it finds a conflict) the nodes stay as they are
         return nodes
     known = {}
     for v in [*inferred.graph.value_info, *inferred.graph.output, *inferred.graph.input]:
@@ -321,7 +326,10 @@ class _Chain:
             if int(declared.type) != a.type:
                 got = onnx.AttributeProto.AttributeType.Name(a.type)
                 self.fail(node, f"attribute {a.name!r} is a {got}, {node.op_type} expects a {declared.type.name}")
-        return {a.name: onnx.attribute_value(a) for a in node.attribute}
+        try:
+            return {a.name: onnx.attribute_value(a) for a in node.attribute}
+        except ValueError as e:  # a reference to a function's attribute, an unknown attribute type
+            self.fail(node, str(e))
 
     def constant(self, node, name, value) -> np.ndarray:
         """A constant input as float64, refused unless that is exact and finite."""

@@ -305,17 +305,24 @@ def _op_expand(chain, node, pos, args, attrs):
     chain.shape = out
 
 
-_REAL_TYPES = {1: "FLOAT", 10: "FLOAT16", 11: "DOUBLE", 16: "BFLOAT16"}  # TensorProto.DataType codes
+_REAL_TYPES = {1: "FLOAT", 11: "DOUBLE"}  # TensorProto.DataType codes
 
 
 def _op_cast(chain, node, pos, args, attrs):
-    """A cast of the running tensor to a floating-point type (SB3's ``obs.float()``): the identity in
-    the real-number semantics nnverify verifies (the rounding of a float32 inference is not modelled
-    anywhere). A cast to an integer or boolean type rounds or thresholds the values: refused."""
+    """A cast of the running tensor to float32 or float64 (SB3's ``obs.float()``): the identity in the
+    real-number semantics nnverify verifies (the rounding of a float32 inference is not modelled
+    anywhere). A cast to float16 or bfloat16 saturates (float16 overflows past 65504) and rounds far
+    more coarsely, and one to integers or booleans rounds or thresholds: refused."""
     to = attrs.get("to")
     if to not in _REAL_TYPES:
-        chain.fail(node, f"casts to element type {to}, not to a floating-point type (FLOAT, DOUBLE, FLOAT16, "
-                         "BFLOAT16); a cast to integers rounds the values, which nnverify does not bound")
+        from nnverify.model.onnx_proto import api
+
+        try:
+            kind = api().TensorProto.DataType.Name(to)
+        except ValueError:
+            kind = str(to)
+        chain.fail(node, f"casts to element type {kind}; nnverify reads casts of the running tensor to FLOAT or "
+                         "DOUBLE only (a cast to float16, bfloat16 or integers changes the values it verifies)")
 
 
 EITHER_SIDE = frozenset({"Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Max", "Min"})

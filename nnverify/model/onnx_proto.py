@@ -12,8 +12,8 @@ They stay in ``sys.modules``: a later ``import onnx`` (by the user, or by :meth:
 there and uses the same classes, so nothing is loaded twice and every proto stays one type (a
 one-shot import hook hands them to the package as its attributes, as a plain import would). When
 anything of this fails (another layout of the package, another version), :func:`api` imports the
-whole package instead. (The stand-in is visible to other threads for those 0.05 s: call the loader
-before starting threads that import onnx.)
+whole package instead. (The stand-in is visible to other threads for those 0.05 s: a second call of the
+loader waits for the first, but a thread that imports onnx itself meanwhile would meet it.)
 
 What the loader gets from :class:`Api`:
 
@@ -33,6 +33,7 @@ import importlib
 import importlib.abc
 import importlib.util
 import sys
+import threading
 import types
 
 import numpy as np
@@ -56,6 +57,7 @@ _TYPES = {
 _EXTERNAL = 1  # TensorProto.DataLocation.EXTERNAL
 
 _API = None
+_LOCK = threading.Lock()
 
 
 class Api:
@@ -149,14 +151,19 @@ class _Reattach(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name != "onnx":
             return None
-        if self in sys.meta_path:
-            sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(name)
+        sys.meta_path.remove(self)  # the other finders, for the spec (a probe alone keeps the hook)
+        try:
+            spec = importlib.util.find_spec(name)
+        finally:
+            sys.meta_path.insert(0, self)
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return spec
         exec_module = spec.loader.exec_module
+        hook = self
 
         def attach_then_exec(module):
+            if hook in sys.meta_path:  # the package itself is imported now: the hook is done
+                sys.meta_path.remove(hook)
             for short in _LIGHT:
                 sub = sys.modules.get(f"onnx.{short}")
                 if sub is not None:
@@ -194,7 +201,16 @@ def _light_modules():
 
 
 def api() -> Api:
-    """The loader's view of onnx (built once per process)."""
+    """The loader's view of onnx (built once per process, under a lock: a second thread waits for the
+    first rather than meeting its stand-in)."""
+    global _API
+    if _API is not None:
+        return _API
+    with _LOCK:
+        return _build()
+
+
+def _build() -> Api:
     global _API
     if _API is None:
         onnx = sys.modules.get("onnx")

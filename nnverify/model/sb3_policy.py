@@ -7,8 +7,9 @@ function underneath, the same one its deterministic ``predict`` takes its action
   extract_features(obs)))`` for Discrete / MultiDiscrete / MultiBinary spaces (the chosen action is
   the argmax of each head's block), the mean action for a Box space;
 * a Q-network policy (DQN): the Q-values, ``q_net(obs)`` (the chosen action is their argmax);
-* an actor policy (SAC, TD3): the deterministic action, ``actor(obs)`` (SAC's squashed mean,
-  ``tanh(mu)``, in the normalised action range [-1, 1]; TD3's the same by construction).
+* an actor policy (SAC, TD3): the deterministic action in the normalised range [-1, 1]: SAC's squashed
+  mean ``tanh(mu(latent_pi(features)))`` (what ``actor(obs, deterministic=True)`` returns, without the
+  distribution around it), TD3's ``actor(obs)``.
 
 Policies are recognised by their parts (``action_net`` and ``mlp_extractor``, ``q_net``, ``actor``),
 so this module never imports SB3. SB3's own preprocessing of a Box observation is ``obs.float()``;
@@ -87,7 +88,9 @@ class _Plain(_Wrapped):
 class _Deterministic(_Wrapped):
     @staticmethod
     def apply(actor, obs):
-        try:
-            return actor(obs, deterministic=True)
-        except TypeError:  # TD3's actor has no such argument: it is deterministic
-            return actor(obs)
+        if hasattr(actor, "latent_pi") and hasattr(actor, "mu"):  # SAC: the squashed mean, tanh(mu(latent))
+            import torch
+
+            features = actor.extract_features(obs, actor.features_extractor)
+            return torch.tanh(actor.mu(actor.latent_pi(features)))
+        return actor(obs)  # TD3: deterministic, its mu ends in a tanh

@@ -130,28 +130,41 @@ def _via_onnx(module, example_input, output, label) -> Network:
 
     x = torch.as_tensor(np.asarray(example_input) if not isinstance(example_input, torch.Tensor) else example_input)
     x = x.to(torch.float32)
-    with torch.no_grad():
-        y = module(x)
-    n_out = len(y) if isinstance(y, (tuple, list)) else 1
-    names = ["output"] if n_out == 1 else [f"output_{i}" for i in range(n_out)]
-    if isinstance(output, int):
-        if not 0 <= output < n_out:
-            raise ModelError(f"torch model {label}: output {output} of {n_out}")
-        output = names[output]
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "model.onnx"
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                torch.onnx.export(module, (x,), str(path), input_names=["input"], output_names=names,
-                                  dynamo=False, do_constant_folding=True)
-        except Exception as e:  # untraceable control flow, unsupported operators
-            raise ModelError(f"torch model {label}: torch.onnx.export failed ({type(e).__name__}: "
-                             f"{str(e)[:200]})") from None
-        try:
-            net = load_onnx(path, output)
-        except ModelError as e:
-            raise ModelError(f"torch model {label} (read through ONNX): {str(e).replace(str(path) + ': ', '')}") from None
+    modes = [(m, m.training) for m in module.modules()]  # every submodule's own mode, given back below
+    try:
+        module.eval()
+        with torch.no_grad():
+            y = module(x)
+        n_out = len(y) if isinstance(y, (tuple, list)) else 1
+        names = ["output"] if n_out == 1 else [f"output_{i}" for i in range(n_out)]
+        if isinstance(output, int):
+            if not 0 <= output < n_out:
+                raise ModelError(f"torch model {label}: output {output} of {n_out}")
+            output = names[output]
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "model.onnx"
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    # a value the trace turns into a Python constant (a branch on the data) would hold for
+                    # the example input only: refused
+                    warnings.simplefilter("error", torch.jit.TracerWarning)
+                    torch.onnx.export(module, (x,), str(path), input_names=["input"], output_names=names,
+                                      dynamo=False, do_constant_folding=True, training=torch.onnx.TrainingMode.EVAL)
+            except torch.jit.TracerWarning as e:
+                raise ModelError(f"torch model {label}: its computation depends on the input beyond what a trace "
+                                 f"records ({str(e)[:160]}); export it to ONNX yourself and load the file") from None
+            except Exception as e:  # untraceable control flow, unsupported operators
+                raise ModelError(f"torch model {label}: torch.onnx.export failed ({type(e).__name__}: "
+                                 f"{str(e)[:200]})") from None
+            try:
+                net = load_onnx(path, output)
+            except ModelError as e:
+                raise ModelError(f"torch model {label} (read through ONNX): "
+                                 f"{str(e).replace(str(path) + ': ', '')}") from None
+    finally:
+        for m, training in modes:
+            m.training = training
     return replace(net, source=label, sha256="")
 
 
