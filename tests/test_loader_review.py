@@ -2,8 +2,8 @@
 Constant / Cast / Expand, the torch and SB3 paths, the VecNormalize layer) and of the exact tie
 confirmation on folded properties (Falsifier.violates_folded).
 
-Tests that pin a bug found by the review are ``xfail(strict=True)``: they fail today and start to pass
-(then fail as XPASS, to be un-marked) once the bug is fixed."""
+Tests that pin a bug the review found carry a comment naming it; each failed on the reviewed code
+(fbfa10d) and passes since the fixes of b545666."""
 
 from __future__ import annotations
 
@@ -127,8 +127,8 @@ print(hasattr(onnx, "onnx_ml_pb2") and hasattr(onnx, "onnx_cpp2py_export"))
 """
 
 
-@pytest.mark.xfail(strict=True, reason="review: a find_spec('onnx') probe consumes the one-shot _Reattach hook; "
-                                       "the package then imports without onnx.onnx_ml_pb2 / onnx_cpp2py_export attributes")
+# review finding, fixed in b545666: a find_spec('onnx') probe consumes the one-shot _Reattach hook; the package
+# then imports without onnx.onnx_ml_pb2 / onnx_cpp2py_export attributes
 def test_a_find_spec_probe_does_not_disarm_the_reattach_hook():
     out = subprocess.run([sys.executable, "-c", _PROBE, str(DATA / "test_small.onnx")], capture_output=True,
                          text=True, cwd=ROOT, check=True)
@@ -154,9 +154,9 @@ print(json.dumps({"observed": "api" in got, "real_package": "api" in got and has
 """
 
 
-@pytest.mark.xfail(strict=True, reason="review: api() is not locked; a second thread during the first light import "
-                                       "builds an Api whose package is the empty stand-in (full().load, "
-                                       "full().shape_inference fail; _static_shapes is then silently skipped)")
+# review finding, fixed in b545666: api() is not locked; a second thread during the first light import builds an
+# Api whose package is the empty stand-in (full().load, full().shape_inference fail; _static_shapes is then
+# silently skipped)
 def test_concurrent_first_calls_of_api_get_the_real_package():
     out = subprocess.run([sys.executable, "-c", _RACE], capture_output=True, text=True, cwd=ROOT, check=True,
                          timeout=120)
@@ -166,8 +166,8 @@ def test_concurrent_first_calls_of_api_get_the_real_package():
     assert got["real_package"]
 
 
-@pytest.mark.xfail(strict=True, reason="review: check_schema lets attribute_value's ValueError escape (not a "
-                                       "ModelError, node not named)")
+# review finding, fixed in b545666: check_schema lets attribute_value's ValueError escape (not a ModelError,
+# node not named)
 def test_a_reference_attribute_is_a_model_error_naming_the_node(tmp_path):
     n = helper.make_node("LeakyRelu", ["x"], ["y"], name="leaky")
     a = AttributeProto(name="alpha", type=AttributeProto.FLOAT, ref_attr_name="slope")
@@ -200,8 +200,8 @@ def test_a_truthful_value_info_gives_the_runtime_network(tmp_path, on_running_te
     assert np.array_equal(nnverify.load_model(path)(x), reference_output(path, x, [1, 4]))
 
 
-@pytest.mark.xfail(strict=True, reason="review: _static_shapes trusts the file's value_info (infer_shapes with "
-                                       "strict_mode=False keeps a conflicting annotation); runtimes ignore it")
+# review finding, fixed in b545666: _static_shapes trusts the file's value_info (infer_shapes with
+# strict_mode=False keeps a conflicting annotation); runtimes ignore it
 @pytest.mark.parametrize("on_running_tensor", [False, True], ids=["off-path", "running-tensor"])
 def test_a_wrong_value_info_does_not_change_the_network(tmp_path, on_running_tensor):
     path = _shape_scaled(tmp_path, 3, on_running_tensor)
@@ -238,8 +238,8 @@ def test_a_cast_of_a_constant_is_folded_as_the_runtime_rounds(tmp_path):
     assert np.array_equal(nnverify.load_model(path).layers[0].W.reshape(-1), w.astype(np.float32).reshape(-1))
 
 
-@pytest.mark.xfail(strict=True, reason="review: Cast of the running tensor to FLOAT16 is read as the identity; "
-                                       "float16 saturates at 65504 (onnxruntime gives inf), a 2**-11 relative rounding")
+# review finding, fixed in b545666: Cast of the running tensor to FLOAT16 is read as the identity; float16
+# saturates at 65504 (onnxruntime gives inf), a 2**-11 relative rounding
 def test_a_cast_to_float16_of_the_running_tensor_is_refused(tmp_path):
     nodes = [helper.make_node("Mul", ["x", "k"], ["a"]), helper.make_node("Cast", ["a"], ["b"], to=TensorProto.FLOAT16),
              helper.make_node("Cast", ["b"], ["y"], to=TensorProto.FLOAT)]
@@ -293,8 +293,8 @@ class _Branchy(torch.nn.Module):
         return h if h.sum() > 0 else h * 3.0  # data-dependent control flow
 
 
-@pytest.mark.xfail(strict=True, reason="review: _via_onnx silences torch's TracerWarning; the branch taken at the "
-                                       "example input is baked into the network for every input")
+# review finding, fixed in b545666: _via_onnx silences torch's TracerWarning; the branch taken at the example
+# input is baked into the network for every input
 def test_data_dependent_control_flow_is_refused():
     m = _Branchy().eval()
     try:
@@ -314,8 +314,8 @@ class _WithBN(torch.nn.Module):
         return self.l(self.f(self.bn(x)))
 
 
-@pytest.mark.xfail(strict=True, reason="review: _via_onnx calls module(x) in the module's own (training) mode to "
-                                       "count outputs: BatchNorm's running statistics are updated, and exported")
+# review finding, fixed in b545666: _via_onnx calls module(x) in the module's own (training) mode to count
+# outputs: BatchNorm's running statistics are updated, and exported
 def test_loading_does_not_update_batchnorm_statistics():
     torch.manual_seed(0)
     b = _WithBN()  # training mode, as constructed
@@ -333,8 +333,8 @@ class _Drop(torch.nn.Module):
         return self.d(self.l(x))
 
 
-@pytest.mark.xfail(strict=True, reason="review: torch.onnx.export restores module.train(was) on the root only: "
-                                       "submodules the user had put in eval mode come back in training mode")
+# review finding, fixed in b545666: torch.onnx.export restores module.train(was) on the root only: submodules
+# the user had put in eval mode come back in training mode
 def test_loading_keeps_every_submodule_mode():
     m = _Drop()
     m.train()
@@ -343,8 +343,8 @@ def test_loading_keeps_every_submodule_mode():
     assert m.training and not m.d.training
 
 
-@pytest.mark.xfail(strict=True, reason="review: the SB3 head wrapper is a fresh module in training mode; the "
-                                       "export restores it, which puts the user's policy in training mode")
+# review finding, fixed in b545666: the SB3 head wrapper is a fresh module in training mode; the export restores
+# it, which puts the user's policy in training mode
 def test_loading_an_sb3_policy_keeps_its_mode():
     sb3 = pytest.importorskip("stable_baselines3")
     model = sb3.PPO("MlpPolicy", "CartPole-v1", device="cpu", seed=0)
@@ -395,8 +395,8 @@ def test_the_clip_is_exact(rng):
     assert np.array_equal(full(x), np.clip(x, -c, c))
 
 
-@pytest.mark.xfail(strict=True, reason="review: var + eps overflowing to inf gives s = 0 with w_err = 0, while the "
-                                       "real 1 / sqrt(var + eps) is 7e-155: refuse non-finite var + eps")
+# review finding, fixed in b545666: var + eps overflowing to inf gives s = 0 with w_err = 0, while the real 1 /
+# sqrt(var + eps) is 7e-155: refuse non-finite var + eps
 def test_an_overflowing_variance_is_refused():
     with pytest.raises(ModelError):
         _check_normalization(np.array([3.0]), np.array([1e308]), 1e308)
@@ -458,3 +458,27 @@ def test_violates_folded_confirms_only_genuine_violations(act, rng):
                                for row, bb in zip(poly.A, poly.b)]
                     assert all((mg < 0) if s else (mg <= 0) for mg, s in zip(margins, poly.strict)), (p, margins)
     assert confirmed > 0
+
+
+_FALLBACK = r"""
+import sys, importlib.abc
+class Fail(importlib.abc.MetaPathFinder):  # the extension cannot be imported under the stand-in
+    def find_spec(self, name, path=None, target=None):
+        if name == "onnx.onnx_cpp2py_export" and getattr(sys.modules.get("onnx"), "__file__", None) is None:
+            raise ImportError("simulated")
+        return None
+sys.meta_path.insert(0, Fail())
+import nnverify
+from nnverify.model import onnx_proto
+nnverify.load_model(sys.argv[1])
+import onnx
+onnx.checker.check_model(onnx.load(sys.argv[1]))
+print(onnx_proto._API.package is onnx and onnx_proto._API.ModelProto is onnx.ModelProto
+      and not any(type(f).__name__ == "_Reattach" for f in sys.meta_path))
+"""
+
+
+def test_a_failed_light_import_falls_back_to_the_whole_package():
+    out = subprocess.run([sys.executable, "-c", _FALLBACK, str(DATA / "test_small.onnx")], capture_output=True,
+                         text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "True"

@@ -24,6 +24,7 @@ import numpy as np
 from nnverify.errors import ModelError
 from nnverify.fparith import U
 from nnverify.model.network import Dense, Network, ReLU, simplify
+from nnverify.model.onnx_loader import MAX_SQUARE
 
 
 def statistics(source):
@@ -54,15 +55,16 @@ def with_normalization(net: Network, source) -> Network:
     mean = np.asarray(mean, dtype=np.float64).reshape(-1)
     var = np.asarray(var, dtype=np.float64).reshape(-1)
     d = net.n_inputs
+    if d > MAX_SQUARE:
+        raise ModelError(f"normalisation of {d} inputs would be a {d} x {d} layer; at most {MAX_SQUARE} are supported")
     if mean.shape != (d,) or var.shape != (d,):
         raise ModelError(f"normalisation statistics of {mean.size} and {var.size} values for a network of {d} inputs")
     eps = float(eps)
     with np.errstate(over="ignore"):
         total = var + eps
         s = 1.0 / np.sqrt(total)
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(total)) and np.all(total > 0)
-            and np.all(s >= 2.0**-1000) and np.all(np.isfinite(s))):
-        raise ModelError("normalisation statistics must be finite, with 0 < var + eps < 1e300")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(total)) and np.all(total > 0)):
+        raise ModelError("normalisation statistics must be finite, with var + eps > 0 and finite")
     bias = -mean * s
     layers = [Dense(np.diag(s), bias, w_err=8 * U * np.abs(s), b_err=16 * U * np.abs(bias) + 2.0**-1074)]
     if clip is not None and np.isfinite(clip):

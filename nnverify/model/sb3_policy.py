@@ -4,8 +4,9 @@ An SB3 policy's ``forward`` samples or takes the argmax of a distribution; what 
 function underneath, the same one its deterministic ``predict`` takes its action from:
 
 * ``ActorCriticPolicy`` (PPO, A2C): the action logits ``action_net(mlp_extractor.forward_actor(
-  extract_features(obs)))`` for Discrete / MultiDiscrete / MultiBinary spaces (the chosen action is
-  the argmax of each head's block), the mean action for a Box space;
+  extract_features(obs)))`` for Discrete / MultiDiscrete spaces (the chosen action is the argmax of
+  each head's block) and MultiBinary ones (action ``i`` is 1 where logit ``i`` > 0), the mean action
+  for a Box space;
 * a Q-network policy (DQN): the Q-values, ``q_net(obs)`` (the chosen action is their argmax);
 * an actor policy (SAC, TD3): the deterministic action in the normalised range [-1, 1]: SAC's squashed
   mean ``tanh(mu(latent_pi(features)))`` (what ``actor(obs, deterministic=True)`` returns, without the

@@ -7,7 +7,8 @@ read here.
 
 Any other module (a CleanRL ``Agent``'s actor, a residual block, a module with its own ``forward``)
 is read through ONNX: exported with ``torch.onnx.export`` (the TorchScript exporter, in evaluation
-mode, constants folded) for an ``example_input``, to a temporary file that the ONNX loader reads
+mode, without folding constants: torch would fold expressions of the parameters in float32, and the
+ONNX loader folds only what is exact and refuses the rest) for an ``example_input``, to a temporary file that the ONNX loader reads
 with every check it makes. A Stable-Baselines3 algorithm or policy is read as the network its
 deterministic decision comes from (:mod:`nnverify.model.sb3_policy`).
 """
@@ -129,7 +130,8 @@ def _via_onnx(module, example_input, output, label) -> Network:
     from nnverify.model.onnx_loader import load_onnx
 
     x = torch.as_tensor(np.asarray(example_input) if not isinstance(example_input, torch.Tensor) else example_input)
-    x = x.to(torch.float32)
+    params = next(module.parameters(), None)
+    x = x.to(params.dtype if params is not None and params.is_floating_point() else torch.float32)
     modes = [(m, m.training) for m in module.modules()]  # every submodule's own mode, given back below
     try:
         module.eval()
@@ -150,7 +152,7 @@ def _via_onnx(module, example_input, output, label) -> Network:
                     # the example input only: refused
                     warnings.simplefilter("error", torch.jit.TracerWarning)
                     torch.onnx.export(module, (x,), str(path), input_names=["input"], output_names=names,
-                                      dynamo=False, do_constant_folding=True, training=torch.onnx.TrainingMode.EVAL)
+                                      dynamo=False, do_constant_folding=False, training=torch.onnx.TrainingMode.EVAL)
             except torch.jit.TracerWarning as e:
                 raise ModelError(f"torch model {label}: its computation depends on the input beyond what a trace "
                                  f"records ({str(e)[:160]}); export it to ONNX yourself and load the file") from None
