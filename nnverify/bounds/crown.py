@@ -7,7 +7,7 @@ A linear lower bound of a row ``a · v_L`` of some layer's output is built backw
 starting from ``Lam = a``. An affine layer ``v_k = W v + b`` gives ``Lam W`` and ``c + Lam·b``. An
 activation with input bounds ``[l, u]`` is replaced by a line below it where the coefficient is
 positive and a line above it where it is negative (the relaxations of :mod:`nnverify.bounds.relax`: the ReLU
-triangle with the adaptive lower line, parallel lines for Tanh and Sigmoid). At the input, ``min
+triangle with the adaptive lower line, LeakyReLU's likewise, parallel lines for Tanh and Sigmoid). At the input, ``min
 Lam_0·x`` over the box is ``Lam_0+ · lower + Lam_0- · upper``; the upper bound is the same construction
 for ``-a``.
 
@@ -45,8 +45,9 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from nnverify.bounds.base import Bounds
+from nnverify.bounds.interval import IBP
 from nnverify.bounds.linear import linear_bounds
-from nnverify.bounds.relax import relu_slopes, smooth_lines
+from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
 from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
 
@@ -85,9 +86,16 @@ def _smooth_data(layer, z_in, v_out):
     return (*smooth_lines(layer, *z_in), zmax, zmax.sum(axis=1))
 
 
-def _constant_data(layer, v_in, v_out):
-    """The bounds of the layer's output: all :func:`_back_constant` uses."""
-    return v_out
+def _leaky_data(layer, z_in, v_out):
+    """LeakyReLU: with ``alpha <= 1``, the lines of :func:`nnverify.bounds.relax.leaky_lines`; with
+    ``alpha > 1`` (concave) the constant lines of the output's interval (slope 0, intercepts its
+    bounds), so nothing finer than the interval image. The back-step is the smooth activations'
+    (general lines, their rounding charged there)."""
+    zmax = _vmax(z_in)
+    if layer.alpha > 1:
+        zero = np.zeros_like(v_out[0])
+        return zero, v_out[0], zero, v_out[1], zmax, zmax.sum(axis=1)
+    return (*leaky_lines(layer, *z_in), zmax, zmax.sum(axis=1))
 
 
 # ---- the backward steps ----
@@ -139,17 +147,6 @@ def _back_smooth(layer, data, lam, c, err):
     return new, c + add, err
 
 
-def _back_constant(layer, data, lam, c, err):
-    """Any monotone activation (LeakyReLU): ``v`` lies in its interval; nothing is propagated further
-    back. Rounding: the two sums (gamma of their absolute values) and the addition to ``c``."""
-    lo, hi = data
-    add = np.einsum("nrm,nm->nr", np.maximum(lam, 0.0), lo) + np.einsum("nrm,nm->nr", np.minimum(lam, 0.0), hi)
-    m = lam.shape[2]
-    err = err + (gamma(m + 1) * (np.einsum("nrm,nm->nr", np.abs(lam), _vmax(data)) + np.abs(c))
-                 + (m + 2) * ETA) * SLACK
-    return np.zeros_like(lam), c + add, err
-
-
 class _Rule(NamedTuple):
     data: Callable  # (layer, v_in, v_out) -> the arrays (n, ...) the step needs
     step: Callable  # (layer, data, lam, c, err) -> (lam, c, err)
@@ -158,7 +155,7 @@ class _Rule(NamedTuple):
 CROWN = {
     Dense: _Rule(_dense_data, _back_dense),
     ReLU: _Rule(_relu_data, _back_relu),
-    LeakyReLU: _Rule(_constant_data, _back_constant),
+    LeakyReLU: _Rule(_leaky_data, _back_smooth),
     Tanh: _Rule(_smooth_data, _back_smooth),
     Sigmoid: _Rule(_smooth_data, _back_smooth),
 }
@@ -191,7 +188,7 @@ def _backward(layers, data, lam, lower, upper):
 
 
 def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
-    """Tighten the bounds ``z`` entering the ReLU ``layers[k]`` by backward bounds through
+    """Tighten the bounds ``z`` entering the ReLU or LeakyReLU ``layers[k]`` by backward bounds through
     ``layers[:k]``, for the units that ``z`` leaves unstable; the others keep their bounds."""
     lo, hi = z
     box, unit = np.nonzero((lo < 0) & (hi > 0))
@@ -231,10 +228,11 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        if type(layer) is ReLU and activations >= 2 and layers[k - 1].is_affine:
+        if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
-            out_lo, out_hi = pre[k + 1]  # the ReLU of the refined bounds, kept inside the forward ones
-            pre[k + 1] = (np.fmax(out_lo, np.maximum(pre[k][0], 0.0)), np.fmin(out_hi, np.maximum(pre[k][1], 0.0)))
+            out_lo, out_hi = pre[k + 1]  # the activation of the refined bounds, kept inside the forward ones
+            act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
+            pre[k + 1] = (np.fmax(out_lo, act_lo), np.fmin(out_hi, act_hi))
         if not layer.is_affine:
             activations += 1
         data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))

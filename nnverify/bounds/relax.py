@@ -3,6 +3,11 @@
 * ReLU with bounds ``[l, u]``: stable units are exact (slope 1 or 0); an unstable unit gets the upper
   line ``s (z - l)`` with ``s = u / (u - l)`` rounded up (still above the ReLU on ``[l, u]``) and the
   lower line ``z`` when ``u > -l``, else ``0`` (the adaptive choice of CROWN/DeepPoly).
+* LeakyReLU(alpha), ``alpha <= 1`` (convex): on an active unit ``z``, on an inactive one ``alpha z``
+  (both lines); an unstable one gets the lower line ``z`` when ``u > -l``, else ``alpha z`` (both lie
+  below ``max(z, alpha z)`` everywhere), and the upper line through ``(l, alpha l)`` with the chord's
+  slope ``(u - alpha l) / (u - l)`` rounded up (at most 1; a steeper line through that point stays
+  above on ``[l, u]``), its intercept rounded up.
 * Tanh and Sigmoid: two parallel lines of slope ``lam = min(f'(l), f'(u))`` through ``(l, f(l))``
   (below) and ``(u, f(u))`` (above). They are valid because ``f'`` is unimodal with its peak at 0, so
   on any interval it is smallest at an end: ``f(z) - f(l) >= lam (z - l)`` and ``f(u) - f(z) >= lam
@@ -33,6 +38,26 @@ def relu_slopes(lo, hi):
     up_slope = np.where(on, 1.0, np.where(mid, s, 0.0))
     low_slope = np.where(on | (mid & (hi > -lo)), 1.0, 0.0)
     return mid, low_slope, up_slope
+
+
+def leaky_lines(layer, lo, hi):
+    """(lower slope, lower intercept, upper slope, upper intercept) per unit of a LeakyReLU with
+    ``alpha <= 1`` on ``[lo, hi]`` (see the module docstring); every line is valid for the real
+    function, its rounding charged as stated there."""
+    a = layer.alpha
+    on, off = lo >= 0, hi <= 0
+    mid = ~(on | off)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        num = up(hi - down(a * lo))  # >= u - alpha l
+        den = down(hi - lo)  # <= u - l, > 0 on the unstable units
+        chord = np.where(mid, up(num / np.where(mid, den, 1.0)), 1.0)
+        chord = np.where(np.isfinite(chord) & (den > 0), np.minimum(chord, 1.0), 1.0)
+        up_icpt = np.where(mid, up(up(a * lo) - down(chord * lo)), 0.0)  # >= alpha l - s l
+        up_icpt = np.where(np.isfinite(up_icpt), up_icpt, np.inf)
+    low_slope = np.where(on | (mid & (hi > -lo)), 1.0, a)
+    up_slope = np.where(on, 1.0, np.where(off, a, chord))
+    zero = np.zeros_like(lo)
+    return low_slope, zero, up_slope, np.where(mid, up_icpt, 0.0)
 
 
 # the smooth activations: their float function and derivative, each a few ulps from the exact value
