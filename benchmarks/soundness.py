@@ -1361,6 +1361,20 @@ def case_margin(case):
     judge_verify(case, net, enet, prop, kw, extra_points=extra)
 
 
+def _interval_boxes(rng, k):
+    """``k`` one-input boxes about a common centre (often overlapping, now and then 1e-9 or 1e-6 wide),
+    as (lower, upper) arrays, drawn in a fixed order from ``rng``."""
+    boxes = []
+    c0 = rng.normal()
+    for i in range(k):
+        c = c0 + rng.normal() * (0.5 if i else 0.0)
+        r = float(rng.uniform(0.05, 2.0))
+        if rng.random() < 0.15:
+            r = float(rng.choice([1e-9, 1e-6]))
+        boxes.append((np.array([c - r]), np.array([c + r])))
+    return boxes
+
+
 def case_rate1d(case):
     """One-input ReLU / LeakyReLU nets over unions of intervals (often overlapping): exact share."""
     rng = case.rng
@@ -1374,14 +1388,7 @@ def case_rate1d(case):
     if net is None:
         return
     k = int(rng.integers(1, 4))
-    boxes = []
-    c0 = rng.normal()
-    for i in range(k):
-        c = c0 + rng.normal() * (0.5 if i else 0.0)
-        r = float(rng.uniform(0.05, 2.0))
-        if rng.random() < 0.15:
-            r = float(rng.choice([1e-9, 1e-6]))
-        boxes.append((np.array([c - r]), np.array([c + r])))
+    boxes = _interval_boxes(rng, k)
     if k >= 2 and rng.random() < 0.3:  # a box inside another one: the overlap of the union
         lo, hi = boxes[0]
         boxes[1] = (lo + 0.25 * (hi - lo), lo + 0.75 * (hi - lo))
@@ -2701,14 +2708,7 @@ def case_foldexact(case):
     if net is None:
         return
     k = int(rng.integers(1, 4))
-    boxes = []
-    c0 = rng.normal()
-    for i in range(k):
-        c = c0 + rng.normal() * (0.5 if i else 0.0)
-        r = float(rng.uniform(0.05, 2.0))
-        if rng.random() < 0.15:
-            r = float(rng.choice([1e-9, 1e-6]))
-        boxes.append((np.array([c - r]), np.array([c + r])))
+    boxes = _interval_boxes(rng, k)
     los = np.array([b[0] for b in boxes])
     his = np.array([b[1] for b in boxes])
     ys, _ = _sample_outputs(layers, los, his, rng, n=128)

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from nnverify.errors import NNVerifyError
-from nnverify.model.load import load_model
+from nnverify.model.load import file_sha256, load_model
 from nnverify.report.result import StopReason
 from nnverify.search.engine import VerifyOptions, verify
 from nnverify.spec.yaml_file import load_properties
@@ -88,14 +88,6 @@ def _options_key(options: VerifyOptions) -> dict:
     return {k: v for k, v in asdict(options).items() if k not in _NOT_IN_KEY}
 
 
-def _file_sha256(path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _write(path: Path, data: dict):
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data, indent=1))
@@ -129,7 +121,7 @@ def _run(models, properties, out, opts, want, resume, on_entry, output, entries)
     for model in models:
         model = Path(model)
         try:
-            sha = _file_sha256(model)
+            sha = file_sha256(model)
         except OSError as e:
             entries.append(_report(on_entry, Entry(str(model), "", "*", "", None, f"cannot read the model ({e})")))
             continue

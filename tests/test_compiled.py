@@ -21,8 +21,9 @@ def test_rows_groups_and_membership_of_several_alternatives():
     assert [g.tolist() for g in c.groups] == [[0], [1]]
     assert np.array_equal(c.member, np.eye(2)) and not c.strict.any() and c.trivial is None
     y = np.array([[3.0, 1.0, 2.0]])
-    assert np.array_equal(c.margins(y), [[2.0, 1.0]])
-    assert np.array_equal(c.margins(np.array([[np.nan, 0.0, 0.0]])), [[np.inf, np.inf]])
+    assert np.array_equal(c.margins(y, y), [[2.0, 1.0]])  # identity network: inputs are outputs
+    nan = np.array([[np.nan, 0.0, 0.0]])
+    assert np.array_equal(c.margins(nan, nan), [[np.inf, np.inf]])
 
 
 def test_classify_closed_and_strict_rows_at_the_boundary():

@@ -9,6 +9,17 @@ from nnverify.errors import ModelError
 from nnverify.model.network import Network
 
 
+def file_sha256(path) -> str:
+    """The SHA-256 of a file's bytes (hex), read in blocks: what ties a report to the model it checked."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def load_model(model, output=None, example_input=None, normalize=None) -> Network:
     """Load an ONNX file (path), a torch module (an ``nn.Sequential`` directly; any other traceable
     module through ONNX, given ``example_input``; a Stable-Baselines3 algorithm or policy as its

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from nnverify.errors import ModelError
+from nnverify.model.load import file_sha256
 from nnverify.model.network import Dense, Network, simplify
 from nnverify.model.onnx_ops import EITHER_SIDE, OPS
 from nnverify.model.onnx_proto import api
@@ -62,7 +63,7 @@ def load_onnx(path, output: str | None = None) -> Network:
         layers = simplify(layers)
     except ModelError as e:
         raise ModelError(f"{path}: fusing consecutive affine layers: {e}") from None
-    return Network(layers, chain.shape0, x.name, out, str(path), _sha256(path))
+    return Network(layers, chain.shape0, x.name, out, str(path), file_sha256(path))
 
 
 def _read(path):
@@ -85,17 +86,6 @@ def _read(path):
         names = [t.values.name for t in graph.sparse_initializer]
         raise ModelError(f"{path}: sparse initializers ({names}) are not supported; store the weights densely")
     return model
-
-
-def _sha256(path) -> str:
-    """The file's SHA-256, which ties a report to the exact model it checked."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _chosen_output(path, graph, output) -> str:
@@ -135,6 +125,7 @@ def _static_shapes(model, consts) -> list:
         inferred = onnx.shape_inference.infer_shapes(clean, strict_mode=True, data_prop=True)
     except Exception:  # inference is an aid: without it (or when it finds a conflict) the nodes stay as they are
         return nodes
+    chosen = {id(n) for n in shapes}  # the node objects of ``nodes`` (protobuf == would compare whole messages)
     known = {}
     for v in [*inferred.graph.value_info, *inferred.graph.output, *inferred.graph.input]:
         t = v.type.tensor_type
@@ -143,7 +134,7 @@ def _static_shapes(model, consts) -> list:
     out = []
     for n in nodes:
         src = n.input[0] if n.op_type == "Shape" and n.input else None
-        if n in shapes and src in known and not n.attribute and n.output and n.output[0]:
+        if id(n) in chosen and src in known and not n.attribute and n.output and n.output[0]:
             consts[n.output[0]] = np.array(known[src], dtype=np.int64)
         else:
             out.append(n)

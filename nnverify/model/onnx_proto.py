@@ -66,7 +66,7 @@ class Api:
     def __init__(self, pb, cpp, package=None):
         self.pb, self.cpp, self.package = pb, cpp, package
         self.ModelProto, self.TensorProto = pb.ModelProto, pb.TensorProto
-        self.AttributeProto, self.NodeProto = pb.AttributeProto, pb.NodeProto
+        self.AttributeProto = pb.AttributeProto
         self.get_schema = cpp.defs.get_schema
         self.SchemaError = cpp.defs.SchemaError
 
@@ -75,7 +75,6 @@ class Api:
         if self.package is None:
             self.package = importlib.import_module("onnx")
         return self.package
-
 
     def opset_version(self) -> int:
         """The newest opset of the standard domain this onnx knows."""

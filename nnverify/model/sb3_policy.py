@@ -41,57 +41,44 @@ def decision_network(model):
         raise ModelError(f"{type(policy).__name__}: only Box observation spaces are read (got {space})")
     example = torch.zeros((1, *shape), dtype=torch.float32)
     if hasattr(policy, "action_net") and hasattr(policy, "mlp_extractor"):
-        return _ActorLogits(policy), example, "action logits (mean action for a Box space)"
+        return _head("ActorLogits", _actor_logits, policy), example, "action logits (mean action for a Box space)"
     if hasattr(policy, "q_net") and hasattr(policy.q_net, "forward"):
-        return _Plain(policy.q_net), example, "Q-values"
+        return _head("QValues", _q_values, policy.q_net), example, "Q-values"
     if hasattr(policy, "actor") and policy.actor is not None:
-        return _Deterministic(policy.actor), example, "deterministic action in [-1, 1]"
+        return _head("Deterministic", _deterministic, policy.actor), example, "deterministic action in [-1, 1]"
     raise ModelError(f"{type(policy).__name__}: not an SB3 policy nnverify knows (actor-critic, Q-network, actor)")
 
 
-def _module_base():
+def _head(name, apply, part):
+    """A torch module (named ``name``) computing ``apply(part, obs.float())``: built here, so that
+    torch is imported only when an SB3 policy is read."""
     import torch
 
-    return torch.nn.Module
+    class Head(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.inner = part
+
+        def forward(self, obs):
+            return apply(self.inner, obs.float())
+
+    Head.__name__ = Head.__qualname__ = name
+    return Head()
 
 
-class _Wrapped:
-    """Builds the torch module lazily (torch is optional for the rest of nnverify)."""
-
-    def __new__(cls, part):
-        base = _module_base()
-
-        class Head(base):
-            def __init__(self, inner):
-                super().__init__()
-                self.inner = inner
-
-            def forward(self, obs):
-                return cls.apply(self.inner, obs.float())
-
-        Head.__name__ = Head.__qualname__ = cls.__name__.lstrip("_")
-        return Head(part)
+def _actor_logits(policy, obs):
+    features = policy.extract_features(obs, getattr(policy, "pi_features_extractor", policy.features_extractor))
+    return policy.action_net(policy.mlp_extractor.forward_actor(features))
 
 
-class _ActorLogits(_Wrapped):
-    @staticmethod
-    def apply(policy, obs):
-        features = policy.extract_features(obs, getattr(policy, "pi_features_extractor", policy.features_extractor))
-        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+def _q_values(q_net, obs):
+    return q_net(obs)
 
 
-class _Plain(_Wrapped):
-    @staticmethod
-    def apply(q_net, obs):
-        return q_net(obs)
+def _deterministic(actor, obs):
+    if hasattr(actor, "latent_pi") and hasattr(actor, "mu"):  # SAC: the squashed mean, tanh(mu(latent))
+        import torch
 
-
-class _Deterministic(_Wrapped):
-    @staticmethod
-    def apply(actor, obs):
-        if hasattr(actor, "latent_pi") and hasattr(actor, "mu"):  # SAC: the squashed mean, tanh(mu(latent))
-            import torch
-
-            features = actor.extract_features(obs, actor.features_extractor)
-            return torch.tanh(actor.mu(actor.latent_pi(features)))
-        return actor(obs)  # TD3: deterministic, its mu ends in a tanh
+        features = actor.extract_features(obs, actor.features_extractor)
+        return torch.tanh(actor.mu(actor.latent_pi(features)))
+    return actor(obs)  # TD3: deterministic, its mu ends in a tanh

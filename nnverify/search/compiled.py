@@ -98,8 +98,10 @@ class CompiledProperty:
         coef, const = affine_lower
         return coef, np.where(self.slack > 0, np.nextafter(const - self.slack, -np.inf), const)
 
-    def margins(self, x):
-        """The margins at the inputs ``x`` (n, d), in float64 (the margin layers), for ranking points:
-        NaN reads as +inf (no violation), an infinity as the largest float of its sign."""
+    def margins(self, x, y):
+        """The margins at the inputs ``x`` (n, d) whose network outputs are ``y``, in float64, for ranking
+        points: ``A y - b``, or with a folded output activation (rows on its inputs) the margin layers'
+        pass at ``x``. NaN reads as +inf (no violation), an infinity as the largest float of its sign."""
         with np.errstate(invalid="ignore", over="ignore"):
-            return np.nan_to_num(forward_layers(self.layers, x)[-1], nan=np.inf)
+            m = forward_layers(self.layers, x)[-1] if self.folded else y @ self.A.T - self.b
+            return np.nan_to_num(m, nan=np.inf)

@@ -130,7 +130,7 @@ class Falsifier:
             randoms = uniform(lower, upper, self.rng.random(lower.shape))
             self.confirm(np.concatenate([centres[hit >= 0], randoms]))
         if self.cex is None:
-            self.falsify(lower, upper, self.compiled.margins(centres))
+            self.falsify(lower, upper, self.compiled.margins(centres, y))
         return hit
 
     def falsify(self, lower, upper, margins, k: int = 64, steps: int = 12):

@@ -112,28 +112,26 @@ def _certified(layer, theta):
 
 def _below(layer, t):
     """A float ``theta`` with ``layer(theta) <= t`` in real arithmetic, close to the inverse, or None."""
-    theta = float(layer.inverse(np.float64(t)))
-    step = max(abs(theta) * 2.0**-52, 2.0**-1074)
-    for _ in range(STEPS):
-        if not np.isfinite(theta):
-            return None
-        if _certified(layer, theta)[1] <= t:
-            return theta
-        theta -= step
-        step *= 8
-    return None
+    return _bracket_end(layer, t, -1)
 
 
 def _above(layer, t):
     """A float ``theta`` with ``layer(theta) >= t`` in real arithmetic, close to the inverse, or None."""
+    return _bracket_end(layer, t, +1)
+
+
+def _bracket_end(layer, t, side: int):
+    """From the float inverse of ``t``, step ``theta`` towards ``side`` (-1: down, +1: up) until the
+    sound interval of ``layer(theta)`` lies on that side of ``t``; None if it never does."""
     theta = float(layer.inverse(np.float64(t)))
     step = max(abs(theta) * 2.0**-52, 2.0**-1074)
     for _ in range(STEPS):
         if not np.isfinite(theta):
             return None
-        if _certified(layer, theta)[0] >= t:
+        lo, hi = _certified(layer, theta)
+        if (hi <= t) if side < 0 else (lo >= t):
             return theta
-        theta += step
+        theta += side * step
         step *= 8
     return None
 
