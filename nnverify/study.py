@@ -17,6 +17,10 @@ finished stays on disk.
 
 The summary (``summary.md``, ``summary.csv``, ``summary.json`` in ``OUT``) has one row per pair:
 model, property, status (or ``error``), the violation-rate bracket, boxes and seconds.
+
+With ``ray=ADDRESS`` (``nnverify study ... --ray [ADDRESS]``) the pairs run as tasks of a Ray
+cluster, with the same files, keys and resume rules (:mod:`nnverify.ray_study`); without it nothing
+imports Ray.
 """
 
 from __future__ import annotations
@@ -32,11 +36,12 @@ from nnverify.errors import NNVerifyError
 from nnverify.model.load import file_sha256, load_model
 from nnverify.report.result import StopReason
 from nnverify.search.engine import VerifyOptions, verify
+from nnverify.search.pools import check_ray_address
 from nnverify.spec.yaml_file import load_properties
 
 FORMAT = 1  #: of the stored result files
 # options that do not change a result's meaning (how it is computed, not what)
-_NOT_IN_KEY = ("jobs", "batch_size")
+_NOT_IN_KEY = ("jobs", "batch_size", "executor")
 
 
 @dataclass(frozen=True)
@@ -95,35 +100,68 @@ def _write(path: Path, data: dict):
 
 
 def study(models, properties, out, options: VerifyOptions | None = None, resume: bool = True,
-          on_entry=None, output=None) -> StudyReport:
+          on_entry=None, output=None, ray: str | None = None) -> StudyReport:
     """Verify every property of the file ``properties`` on every model of ``models`` (ONNX paths),
     storing each pair's result under ``out`` (see the module docstring); ``resume=False`` computes
     everything again. ``on_entry(entry)`` is called as each pair is known. ``output`` picks the model
-    output (as :func:`~nnverify.load_model`)."""
+    output (as :func:`~nnverify.load_model`). ``ray`` runs the pairs as tasks of a Ray cluster
+    (:mod:`nnverify.ray_study`): ``"local"`` starts one on this machine, ``"auto"`` joins the one
+    running here, ``"ray://HOST:PORT"`` reaches one through Ray Client."""
     opts = (options or VerifyOptions()).validated()
+    if ray is not None:
+        check_ray_address(ray)
     out = Path(out)
     (out / "results").mkdir(parents=True, exist_ok=True)
     want = _options_key(opts)
-    entries, interrupted = [], False
-    try:
-        interrupted = _run(models, properties, out, opts, want, resume, on_entry, output, entries)
-    except KeyboardInterrupt:  # outside a search (loading a model): what is finished is on disk
-        interrupted = True
+    plan = _plan(models, properties, out, want, resume, output)
+
+    def finish(pair, result, error) -> Entry:  # a pair computed: its file, then its entry
+        _write(pair.path, {"format": FORMAT, "model": pair.model, "model_sha256": pair.sha, "property": pair.prop.name,
+                           "property_key": pair.key, "options": want, "result": result, "error": error})
+        return Entry(pair.model, pair.sha, pair.prop.name, pair.key, result, error)
+
+    def tell(entry):
+        if on_entry is not None:
+            on_entry(entry)
+
+    if ray is None:
+        entries, interrupted = [], False
+        try:
+            interrupted = _run(plan, opts, finish, tell, entries)
+        except KeyboardInterrupt:  # outside a search (loading a model): what is finished is on disk
+            interrupted = True
+    else:
+        from nnverify.ray_study import run_pairs
+
+        entries, interrupted = run_pairs(ray, plan, opts, finish, tell)
     report = StudyReport(out, tuple(entries), interrupted)
     write_summary(report)
     return report
 
 
-def _run(models, properties, out, opts, want, resume, on_entry, output, entries) -> bool:
-    """The pairs, appended to ``entries``; True when interrupted."""
-    interrupted = False
+@dataclass(frozen=True)
+class Pair:
+    """A pair to compute: its model (path, SHA-256, network), property and key, and its result file."""
+
+    model: str
+    sha: str
+    net: object
+    prop: object
+    key: str
+    path: Path
+
+
+def _plan(models, properties, out, want, resume, output):
+    """The study, in order: an :class:`Entry` for each pair already known (a model that cannot be read
+    or loaded, a stored result), a :class:`Pair` for each one to compute. Each model is loaded when
+    its pairs come."""
     seen = set()
     for model in models:
         model = Path(model)
         try:
             sha = file_sha256(model)
         except OSError as e:
-            entries.append(_report(on_entry, Entry(str(model), "", "*", "", None, f"cannot read the model ({e})")))
+            yield Entry(str(model), "", "*", "", None, f"cannot read the model ({e})")
             continue
         if sha in seen:
             continue
@@ -132,38 +170,43 @@ def _run(models, properties, out, opts, want, resume, on_entry, output, entries)
             net = load_model(model, output=output)
             props = load_properties(properties, net)
         except NNVerifyError as e:
-            entries.append(_report(on_entry, Entry(str(model), sha, "*", "", None, str(e))))
+            yield Entry(str(model), sha, "*", "", None, str(e))
             continue
         for prop in props:
             key = property_key(prop)
             path = out / "results" / f"{sha[:16]}-{key[:16]}.json"
             old = _load(path) if resume else None
             if old is not None and old.get("options") == want and not old.get("error"):
-                entries.append(_report(on_entry, Entry(str(model), sha, prop.name, key, old["result"], reused=True)))
-                continue
-            try:
-                result = verify(net, prop, opts)
-            except NNVerifyError as e:
-                entry = Entry(str(model), sha, prop.name, key, None, str(e))
-            except Exception as e:  # a bug in one pair must not lose the others: it is reported
-                entry = Entry(str(model), sha, prop.name, key, None, f"internal error: {type(e).__name__}: {e}")
+                yield Entry(str(model), sha, prop.name, key, old["result"], reused=True)
             else:
-                if result.stop_reason == StopReason.INTERRUPTED:
-                    interrupted = True
-                    break
-                entry = Entry(str(model), sha, prop.name, key, result.to_json())
-            _write(path, {"format": FORMAT, "model": entry.model, "model_sha256": sha, "property": prop.name,
-                          "property_key": key, "options": want, "result": entry.result, "error": entry.error})
-            entries.append(_report(on_entry, entry))
-        if interrupted:
-            break
-    return interrupted
+                yield Pair(str(model), sha, net, prop, key, path)
 
 
-def _report(on_entry, entry):
-    if on_entry is not None:
-        on_entry(entry)
-    return entry
+def compute(net, prop, opts):
+    """One pair's verification as a study stores it: ``(result JSON, "")``, ``(None, error)``, or None
+    when it was interrupted (its partial result is not what the options ask for)."""
+    try:
+        result = verify(net, prop, opts)
+    except NNVerifyError as e:
+        return None, str(e)
+    except Exception as e:  # a bug in one pair must not lose the others: it is reported
+        return None, f"internal error: {type(e).__name__}: {e}"
+    if result.stop_reason == StopReason.INTERRUPTED:
+        return None
+    return result.to_json(), ""
+
+
+def _run(plan, opts, finish, tell, entries) -> bool:
+    """The study in this process, pair after pair, appended to ``entries``; True when interrupted."""
+    for item in plan:
+        if not isinstance(item, Entry):
+            outcome = compute(item.net, item.prop, opts)
+            if outcome is None:
+                return True
+            item = finish(item, *outcome)
+        entries.append(item)
+        tell(item)
+    return False
 
 
 def _load(path: Path):

@@ -367,8 +367,12 @@ def _image_output(image) -> None:
 @click.option("--decide", is_flag=True, help="stop each pair at the first counterexample or the proof")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, help="processes per pair")
 @click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
+@click.option("--ray", "ray", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS]",
+              help="run the pairs as tasks of a Ray cluster, each with --jobs CPUs: auto (the one started here "
+                   "with `ray start --head`), ray://HOST:PORT (Ray Client), or no value: a cluster of this machine "
+                   "(put a bare --ray after the paths; see docs/scale-out.md)")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors")
-def study_command(paths, out, resume, method, timeout, precision, max_boxes, decide, jobs, output, quiet):
+def study_command(paths, out, resume, method, timeout, precision, max_boxes, decide, jobs, output, ray, quiet):
     """Verify every property of PROPS (the last path) on every MODEL (the others), resumably: each
     pair's result is stored in --out as it is known, and a rerun computes only what is missing.
 
@@ -392,7 +396,7 @@ def study_command(paths, out, resume, method, timeout, precision, max_boxes, dec
         note = "  (stored)" if e.reused else ""
         click.echo(f"{e.model}  {e.property}  {e.status}  [{rate['lower']:.4g}, {rate['upper']:.4g}]{note}")
 
-    report = study(models, props, out, opts, resume=resume, on_entry=on_entry, output=output)
+    report = study(models, props, out, opts, resume=resume, on_entry=on_entry, output=output, ray=ray)
     if not quiet:
         click.echo(f"{len(report.entries)} pairs, {report.computed} computed now; summary: {Path(out) / 'summary.md'}"
                    + ("  (interrupted)" if report.interrupted else ""))

@@ -59,8 +59,8 @@ from nnverify.search.falsify import Falsifier
 from nnverify.search.frontier import Frontier
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
-from nnverify.search.parallel import ParallelBound, default_jobs
 from nnverify.search.partial import proved_fractions
+from nnverify.search.pools import bound_pool, check_executor
 from nnverify.search.split import SPLITS, bisect, target_rows
 from nnverify.spec.property import Property
 from nnverify.spec.volume import Domain, midpoint, sides, union
@@ -90,6 +90,7 @@ class VerifyOptions:
     jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
     partial: bool = True  #: count the proved parts of undecided boxes (crown's affine bounds; nnverify.search.partial)
     fold: bool = True  #: restate the property on the inputs of a trailing tanh/sigmoid (nnverify.search.fold)
+    executor: str = "fork"  #: what bounds the batches: "fork" (this machine) or "ray" (a Ray cluster; nnverify.search.pools)
 
     def validated(self) -> VerifyOptions:
         """These options, once every field is checked (an OptionsError names the first bad one)."""
@@ -107,6 +108,7 @@ class VerifyOptions:
                 raise OptionsError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
             raise OptionsError(f"jobs must be a whole number >= 1 (or None for every core), got {self.jobs}")
+        check_executor(self.executor)
         for name, least in (("batch_size", 1), ("samples", 0), ("seed", 0), ("max_frontier", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
@@ -136,8 +138,7 @@ class _Search:
     def __init__(self, net, prop, opts, progress):
         self.prop, self.opts, self.progress = prop, opts, progress
         self.compiled = compiled = CompiledProperty.of(net, prop, folding=opts.fold, exact_safety=opts.complete)
-        jobs = default_jobs() if opts.jobs is None else opts.jobs
-        self.bound = ParallelBound(get_method(opts.method), jobs)
+        self.bound = bound_pool(opts.executor, get_method(opts.method), opts.jobs)
         self.heuristic = SPLITS[opts.split]
         rng = np.random.default_rng(opts.seed)  # one stream: falsifier, leaf reservoir and estimate draw in turn
         los, his = union(np.array([b.lower for b in prop.domain]), np.array([b.upper for b in prop.domain]),
