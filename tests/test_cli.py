@@ -156,11 +156,11 @@ def bad_cases(tmp):
     model = str(DATA / "test_small.onnx")
     notonnx = tmp / "x.onnx"
     notonnx.write_text("garbage")
-    soft = onnx_model(tmp / "soft.onnx", [helper.make_node("Softmax", ["x"], ["y"])], {}, [1, 1])
+    softplus = onnx_model(tmp / "softplus.onnx", [helper.make_node("Softplus", ["x"], ["y"])], {}, [1, 1])
     cases = {
         "missing model": (tmp / "none.onnx", DATA / "test_small.vnnlib", "no such file"),
         "not onnx": (notonnx, DATA / "test_small.vnnlib", "not a readable ONNX model"),
-        "unsupported op": (soft, DATA / "test_small.vnnlib", "unsupported operator Softmax"),
+        "unsupported op": (softplus, DATA / "test_small.vnnlib", "unsupported operator Softplus"),
         "dimension mismatch": (model, DATA / "test_prop.vnnlib", "declares 5 inputs but the model takes 1"),
         "missing props": (model, tmp / "none.yaml", "no such file"),
         "wrong suffix": (model, DATA / "ground_truth.csv", "expected a .yaml, .yml, .vnnlib or .vnnlib.gz"),

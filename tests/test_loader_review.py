@@ -217,10 +217,12 @@ def test_a_wrong_value_info_does_not_change_the_network(tmp_path, on_running_ten
 
 @pytest.mark.parametrize("in_shape,shape,kept", [
     ([1, 4], [1, 1, 4], True), ([1, 4], [4], True), ([4, 1], [1, 1], True), ([1, 4], [1, 4], True),
-    ([1, 4], [4, 1], False), ([1, 4], [2, 1, 4], False), ([1, 4], [1, -1], False), ([1, 4], [0, 4], False),
-    ([1, 1, 4], [1, 4, 4], False),
+    ([1, 4], [4, 1], True), ([1, 4], [2, 1, 4], True), ([1, 4], [1, -1], False), ([1, 4], [0, 4], False),
+    ([1, 1, 4], [1, 4, 4], True),
 ])
-def test_expand_is_read_only_when_no_value_repeats(tmp_path, in_shape, shape, kept):
+def test_expand_is_read_as_the_runtime_computes_it(tmp_path, in_shape, shape, kept):
+    """An Expand that keeps the number of values is the identity (the chain reads it); one that repeats
+    values is a selection (the graph reader moves them); an invalid or empty one is refused."""
     path = _save(tmp_path / "m.onnx", [helper.make_node("Expand", ["x", "s"], ["y"])],
                  {"s": np.array(shape, np.int64)}, in_shape)
     x = np.arange(4.0) - 1.5
@@ -271,8 +273,10 @@ def test_pruned_branches_and_chosen_outputs_compute_what_the_runtime_does(tmp_pa
         assert np.allclose(got, want, rtol=1e-12, atol=1e-12)
     with pytest.raises(ModelError):
         nnverify.load_model(path)  # three outputs: choose one
-    with pytest.raises(ModelError, match="--output logits"):
-        nnverify.load_model(path, output="p")
+    p = nnverify.load_model(path, output="p")  # the softmax head is a layer of its own (folded for comparisons)
+    assert type(p.layers[-1]).__name__ == "Softmax"
+    want = np.exp(r @ W2) / np.exp(r @ W2).sum()
+    assert np.allclose(p(x), want, rtol=1e-12, atol=1e-15)
 
 
 # ---------------------------------------------------------------- torch

@@ -100,16 +100,20 @@ def test_acas_like_benchmark_file_loads():
 
 
 def test_unsupported_op_names_node_and_op(tmp_path):
-    p = onnx_model(tmp_path / "u.onnx", [N("Softmax", ["x"], ["y"], name="probs")], {}, [1, 3])
-    with pytest.raises(ModelError, match=r"'probs' \(Softmax\).*unsupported operator Softmax.*logits"):
+    p = onnx_model(tmp_path / "u.onnx", [N("ArgMax", ["x"], ["y"], name="pick")], {}, [1, 3])
+    with pytest.raises(ModelError, match=r"'pick' \(ArgMax\).*unsupported operator ArgMax.*logits"):
+        load_model(p)
+    p = onnx_model(tmp_path / "s.onnx", [N("Softplus", ["x"], ["y"], name="soft")], {}, [1, 3])
+    with pytest.raises(ModelError, match=r"'soft' \(Softplus\).*unsupported operator Softplus"):
         load_model(p)
 
 
-def test_branching_graph_is_rejected(tmp_path):
+def test_branching_graph_loads(tmp_path):
+    """A residual (two branches joined) is read as a graph (tests/test_graphs.py has the rest)."""
     nodes = [N("Relu", ["x"], ["a"]), N("Add", ["a", "x"], ["y"], name="residual")]
     p = onnx_model(tmp_path / "r.onnx", nodes, {}, [1, 3])
-    with pytest.raises(ModelError, match="residual.*only chains"):
-        load_model(p)
+    x = np.array([1.5, -2.0, 0.25])
+    assert np.array_equal(load_model(p)(x), x + np.maximum(x, 0.0))
 
 
 def test_non_constant_weight_is_rejected(tmp_path):

@@ -167,10 +167,15 @@ def test_node_of_another_domain_is_refused(tmp_path, rng):
 # 5. crashes turned into clear errors
 
 
-@pytest.mark.parametrize("op", ["Add", "Sub", "Mul", "MatMul", "Concat"])
-def test_running_tensor_used_twice_is_a_clear_error(tmp_path, op):
+@pytest.mark.parametrize("op", ["Mul", "MatMul"])
+def test_running_tensor_used_twice_in_a_product_is_a_clear_error(tmp_path, op):
+    refused(write(tmp_path / "t.onnx", [N(op, ["x", "x"], ["y"], name="twice")]), "'twice'", "multiplies two tensors")
+
+
+@pytest.mark.parametrize("op", ["Add", "Sub", "Concat"])
+def test_running_tensor_used_twice_in_a_sum_or_concat_is_read(tmp_path, rng, op):
     attrs = {"axis": 1} if op == "Concat" else {}
-    refused(write(tmp_path / "t.onnx", [N(op, ["x", "x"], ["y"], name="twice", **attrs)]), "'twice'", "more than once")
+    agrees_with_onnxruntime(write(tmp_path / "t.onnx", [N(op, ["x", "x"], ["y"], name="twice", **attrs)]), [1, 3], rng)
 
 
 def test_input_shape_must_be_known(tmp_path, rng):

@@ -7,7 +7,9 @@ A linear lower bound of a row ``a · v_L`` of some layer's output is built backw
 starting from ``Lam = a``. An affine layer ``v_k = W v + b`` gives ``Lam W`` and ``c + Lam·b``. An
 activation with input bounds ``[l, u]`` is replaced by a line below it where the coefficient is
 positive and a line above it where it is negative (the relaxations of :mod:`nnverify.bounds.relax`: the ReLU
-triangle with the adaptive lower line, LeakyReLU's likewise, parallel lines for Tanh and Sigmoid). At the input, ``min
+triangle with the adaptive lower line, LeakyReLU's likewise, parallel lines for Tanh and Sigmoid, the
+constant lines of its output interval for Softmax; a unit outside the layer's ``units`` mask passes
+through, the identity's lines). At the input, ``min
 Lam_0·x`` over the box is ``Lam_0+ · lower + Lam_0- · upper``; the upper bound is the same construction
 for ``-a``.
 
@@ -49,7 +51,7 @@ from nnverify.bounds.interval import IBP
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
-from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
+from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Softmax, Tanh
 
 
 def _vmax(bounds):
@@ -74,10 +76,11 @@ def _dense_data(layer: Dense, v_in, v_out):
 def _relu_data(layer: ReLU, z_in, v_out):
     """The slopes of the relaxation, the upper intercept (>= 0) and ``up_slope * max|z|``."""
     lo, _ = z_in
-    mid, ls, us = relu_slopes(*z_in)
+    mid, ls, us = relu_slopes(*z_in, layer.units)
     ui = np.where(mid, up(-us * lo), 0.0)  # the line us z + ui lies above us (z - l)
     zmax = _vmax(z_in)
-    return ls, us, ui, us * zmax, zmax.sum(axis=1)
+    usz = layer.passing(us * zmax, 0.0)  # a passed unit's product by us = 1 is exact
+    return ls, us, ui, usz, zmax.sum(axis=1), zmax, mid  # (the last two for optimised slopes)
 
 
 def _smooth_data(layer, z_in, v_out):
@@ -91,11 +94,22 @@ def _leaky_data(layer, z_in, v_out):
     ``alpha > 1`` (concave) the constant lines of the output's interval (slope 0, intercepts its
     bounds), so nothing finer than the interval image. The back-step is the smooth activations'
     (general lines, their rounding charged there)."""
-    zmax = _vmax(z_in)
     if layer.alpha > 1:
-        zero = np.zeros_like(v_out[0])
-        return zero, v_out[0], zero, v_out[1], zmax, zmax.sum(axis=1)
+        return _constant_data(layer, z_in, v_out)
+    zmax = _vmax(z_in)
     return (*leaky_lines(layer, *z_in), zmax, zmax.sum(axis=1))
+
+
+def _constant_data(layer, z_in, v_out):
+    """The constant lines of the output's interval (slope 0, intercepts its bounds): nothing finer than
+    the interval image (LeakyReLU with ``alpha > 1``, Softmax); on passed units the identity's lines
+    (slope 1, intercept 0). The back-step is the smooth activations'."""
+    zmax = _vmax(z_in)
+    zero = np.zeros_like(v_out[0])
+    slope, lo, hi = zero, v_out[0], v_out[1]
+    if layer.units is not None:
+        slope, lo, hi = layer.passing(zero, 1.0), layer.passing(lo, 0.0), layer.passing(hi, 0.0)
+    return slope, lo, slope, hi, zmax, zmax.sum(axis=1)
 
 
 # ---- the backward steps ----
@@ -114,17 +128,27 @@ def _back_dense(layer: Dense, data, lam, c, err):
     return lam, c, err
 
 
-def _back_relu(layer: ReLU, data, lam, c, err):
+def _back_relu(layer: ReLU, data, lam, c, err, alpha=None):
     """The ReLU relaxation without (n, r, m) temporaries for the lines: the lower slope is 0 or 1
-    (exact products), the lower intercept 0 and the upper intercept >= 0."""
-    ls, us, ui, usz, zsum = data
+    (exact products), the lower intercept 0 and the upper intercept >= 0.
+
+    ``alpha`` (n, r, m), optional: each row's own lower slopes on the unstable units, numbers in
+    ``[0, 1]`` (any of them gives a valid lower line ``alpha z``; :mod:`nnverify.bounds.alpha` chooses
+    them). Their products are rounded: relative ``u`` of ``|lam alpha| max|z|`` more."""
+    ls, us, ui, usz, zsum, zmax, mid = data
     neg = np.minimum(lam, 0.0)
-    new = (lam - neg) * ls[:, None, :] + neg * us[:, None, :]  # one of the two terms is 0: exact sum
+    if alpha is None:
+        new = (lam - neg) * ls[:, None, :] + neg * us[:, None, :]  # one of the two terms is 0: exact sum
+        rounded = 0.0
+    else:
+        pos_a = (lam - neg) * np.where(mid[:, None, :], np.clip(alpha, 0.0, 1.0), ls[:, None, :])
+        new = pos_a + neg * us[:, None, :]  # one of the two terms is 0: exact sum
+        rounded = U * (1 + 2 * U) * np.einsum("nrm,nm->nr", pos_a, zmax)
     add = np.einsum("nrm,nm->nr", neg, ui)  # <= 0
     m = lam.shape[2]
     # rounding: neg * us (relative u, or ETA where it underflows, times |z| <= zmax), the sum neg · ui
     # and its addition to c
-    err = err + (-U * (1 + 2 * U) * np.einsum("nrm,nm->nr", neg, usz)
+    err = err + (-U * (1 + 2 * U) * np.einsum("nrm,nm->nr", neg, usz) + rounded
                  + gamma(m + 1) * (np.abs(c) - add) + (m + 2) * ETA + ETA * zsum[:, None]) * SLACK
     return new, c + add, err
 
@@ -158,10 +182,11 @@ CROWN = {
     LeakyReLU: _Rule(_leaky_data, _back_smooth),
     Tanh: _Rule(_smooth_data, _back_smooth),
     Sigmoid: _Rule(_smooth_data, _back_smooth),
+    Softmax: _Rule(_constant_data, _back_smooth),
 }
 
 
-def _backward(layers, data, lam, lower, upper):
+def _backward(layers, data, lam, lower, upper, slopes=None):
     """Sound lower bounds (n, r) of the rows ``lam`` (n, r, outputs) of ``layers``' output over the
     boxes, the input coefficients used and the affine constants: ``lam_out · x + const <= row(x)`` at
     every ``x`` of the box (``const`` is the backward constant with every rounding error charged, the
@@ -171,7 +196,10 @@ def _backward(layers, data, lam, lower, upper):
     err = np.zeros((n, r))
     for k in range(len(layers) - 1, -1, -1):
         layer = layers[k]
-        lam, c, err = CROWN[type(layer)].step(layer, data[k], lam, c, err)
+        if slopes is not None and k in slopes:  # a ReLU with optimised lower slopes
+            lam, c, err = _back_relu(layer, data[k], lam, c, err, slopes[k])
+        else:
+            lam, c, err = CROWN[type(layer)].step(layer, data[k], lam, c, err)
     d = lower.shape[1]
     val = np.einsum("nrd,nd->nr", np.maximum(lam, 0.0), lower) + np.einsum("nrd,nd->nr", np.minimum(lam, 0.0), upper)
     xmax = _vmax((lower, upper))
@@ -187,11 +215,14 @@ def _backward(layers, data, lam, lower, upper):
     return out, lam, const
 
 
-def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
+def _refine(layers, data, k, z, lower, upper, chunk: int = 512, optimise=None):
     """Tighten the bounds ``z`` entering the ReLU or LeakyReLU ``layers[k]`` by backward bounds through
     ``layers[:k]``, for the units that ``z`` leaves unstable; the others keep their bounds."""
     lo, hi = z
-    box, unit = np.nonzero((lo < 0) & (hi > 0))
+    unstable = (lo < 0) & (hi > 0)
+    if layers[k].units is not None:  # a passed unit is exact whatever its bounds
+        unstable &= layers[k].units
+    box, unit = np.nonzero(unstable)
     if box.size == 0:
         return z
     lo, hi = lo.copy(), hi.copy()
@@ -203,13 +234,15 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
         start[p, 0, u] = 1.0
         start[p, 1, u] = -1.0
         sub = [tuple(a[b] for a in dk) for dk in data[:k]]
-        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
+        slopes = None if optimise is None else optimise(layers[:k], sub, start, lower[b], upper[b])
+        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b], slopes)
         lo[b, u] = np.fmax(lo[b, u], val[:, 0])
         hi[b, u] = np.fmin(hi[b, u], -val[:, 1])
     return lo, hi
 
 
-def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None,
+                 optimise=None):
     """Forward linear bounds, refined backwards for the unstable ReLU units and the outputs.
 
     With ``keep=True`` the :class:`~nnverify.bounds.base.Bounds` also hold ``pre`` (the bounds
@@ -219,6 +252,10 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     which saves work when only proofs of safety matter (``decide`` mode). ``prior`` (known bounds
     entering the layers, see :mod:`nnverify.bounds.prior`) goes to the forward pass, so the units it proves
     stable are not refined.
+
+    ``optimise(layers, data, lam, lower, upper)``, optional, returns lower slopes for the ReLU layers
+    of each backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); with it, the ReLU layers
+    with one activation below are refined too (their slopes can be chosen per unit).
     """
     fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
     if not any(layer.is_affine for layer in layers):
@@ -228,8 +265,9 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
-            pre[k] = _refine(layers, data, k, pre[k], lower, upper)
+        below = 1 if optimise is not None else 2
+        if type(layer) in (ReLU, LeakyReLU) and activations >= below and layers[k - 1].is_affine:
+            pre[k] = _refine(layers, data, k, pre[k], lower, upper, optimise=optimise)
             out_lo, out_hi = pre[k + 1]  # the activation of the refined bounds, kept inside the forward ones
             act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
             pre[k + 1] = (np.fmax(out_lo, act_lo), np.fmin(out_hi, act_hi))
@@ -239,7 +277,8 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()
-    both, lam, const = _backward(layers, data, lam, lower, upper)
+    slopes = None if optimise is None else optimise(layers, data, lam, lower, upper)
+    both, lam, const = _backward(layers, data, lam, lower, upper, slopes)
     lo = np.fmax(lo, both[:, :m])
     if upper_needed:
         hi = np.fmin(hi, -both[:, m:])

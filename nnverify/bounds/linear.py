@@ -10,8 +10,10 @@ exactly (``W+ Ll + W- Lu`` for the lower one); a ReLU with pre-activation bounds
 straddle 0 gets the upper line ``s (z - l)`` with ``s = u / (u - l)`` rounded up, and the lower line
 ``z`` when ``u > -l``, else ``0`` (the adaptive choice of CROWN/DeepPoly). Concrete bounds of each
 layer are the minimum and maximum of these functions over the box, intersected with the interval
-bounds. Tanh and Sigmoid get two parallel lines of slope ``min(f'(l), f'(u))``; LeakyReLU is
-bounded by its interval image (a constant function), the rule for any monotone activation.
+bounds. Tanh and Sigmoid get two parallel lines of slope ``min(f'(l), f'(u))``; LeakyReLU and
+Softmax are bounded by their interval image (a constant function), the rule for any activation with
+an interval rule. A unit outside an activation's ``units`` mask passes through with its functions and
+error terms as they are.
 
 Rounding: each step adds to ``el``/``eu`` an a-priori bound of its own rounding error (the same
 ``(2 gamma + 10u)`` form as the interval method, on the sums of absolute coefficients times
@@ -31,7 +33,7 @@ from nnverify.bounds.base import Bounds, propagate
 from nnverify.bounds.interval import IBP
 from nnverify.bounds.relax import relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, gamma, valid
-from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
+from nnverify.model.layers import Dense, LeakyReLU, ReLU, Sigmoid, Softmax, Tanh
 
 
 class _State:
@@ -105,8 +107,8 @@ def _lin_relu(layer: ReLU, s: _State, box):
     ``max(max|x|, 1)``, plus underflow, on the unstable units."""
     c, r, xa = box
     lo, hi = s.lo, s.hi
-    mid, low_slope, up_scale = relu_slopes(lo, hi)
-    on = lo >= 0
+    mid, low_slope, up_scale = relu_slopes(lo, hi, layer.units)
+    on = lo >= 0 if layer.units is None else (lo >= 0) | ~layer.units  # kept as they are (passed units too)
     Lu = s.Lu * up_scale[:, None, :]
     shift = np.where(mid, up_scale * lo, 0.0)
     Lu[:, -1, :] -= shift
@@ -117,7 +119,8 @@ def _lin_relu(layer: ReLU, s: _State, box):
     round_err = np.where(mid, 3 * U * Au * xa * SLACK + 2 * ETA * d1 * xa, 0.0)  # ETA: underflow, per row
     eu = np.where(on, s.eu, up_scale * s.eu * (1 + 2 * U) + round_err)
     el = np.where(keep_lower, s.el, 0.0)
-    return _State(Ll, Lu, el, eu, np.maximum(lo, 0.0), np.maximum(hi, 0.0), np.where(keep_lower, s.Al, 0.0), Au)
+    out_lo, out_hi = IBP[ReLU](layer, lo, hi)
+    return _State(Ll, Lu, el, eu, out_lo, out_hi, np.where(keep_lower, s.Al, 0.0), Au)
 
 
 def _lin_smooth(layer, s: _State, box):
@@ -138,20 +141,31 @@ def _lin_smooth(layer, s: _State, box):
     tiny = 2 * ETA * s.Ll.shape[1] * xa  # underflow of each scaled coefficient, times |x_i| <= xa
     el = lam * s.el * (1 + 2 * U) + 3 * U * Al * xa * SLACK + tiny
     eu = lam * s.eu * (1 + 2 * U) + 3 * U * Au * xa * SLACK + tiny
+    if layer.units is not None:  # passed units: slope 1 and intercept 0, exact; their terms as they were
+        el, eu = layer.passing(el, s.el), layer.passing(eu, s.eu)
+        Al, Au = layer.passing(Al, s.Al), layer.passing(Au, s.Au)
     lo, hi = IBP[type(layer)](layer, s.lo, s.hi)
     return _State(Ll, Lu, el, eu, lo, hi, Al, Au)
 
 
 def _lin_constant(layer, s: _State, box):
-    """Any monotone activation: its interval image (the :data:`~nnverify.bounds.interval.IBP` rule,
-    rounded there) as a constant function; no error term."""
+    """Any activation with a sound interval rule (LeakyReLU, Softmax): its interval image (the
+    :data:`~nnverify.bounds.interval.IBP` rule, rounded there) as a constant function; no error term.
+    Passed units keep their functions and terms as they are (the identity)."""
     lo, hi = IBP[type(layer)](layer, s.lo, s.hi)
     n, d1, m = s.Ll.shape
     Ll = np.zeros((n, d1, m))
     Lu = np.zeros((n, d1, m))
     Ll[:, -1, :], Lu[:, -1, :] = lo, hi
     zeros = np.zeros((n, m))
-    return _State(Ll, Lu, zeros, zeros, lo, hi, np.abs(lo), np.abs(hi))
+    state = _State(Ll, Lu, zeros, zeros, lo, hi, np.abs(lo), np.abs(hi))
+    if layer.units is not None:
+        keep = ~layer.units
+        for name in ("Ll", "Lu"):
+            getattr(state, name)[:, :, keep] = getattr(s, name)[:, :, keep]
+        for name in ("el", "eu", "Al", "Au"):
+            setattr(state, name, layer.passing(getattr(state, name), getattr(s, name)))
+    return state
 
 
 LINEAR = {
@@ -160,6 +174,7 @@ LINEAR = {
     LeakyReLU: _lin_constant,
     Tanh: _lin_smooth,
     Sigmoid: _lin_smooth,
+    Softmax: _lin_constant,
 }
 
 

@@ -13,6 +13,9 @@
   on any interval it is smallest at an end: ``f(z) - f(l) >= lam (z - l)`` and ``f(u) - f(z) >= lam
   (u - z)``. ``f`` is widened by 16 ulps as in interval propagation, ``lam`` is lowered by ``128 u``
   (more than the few-ulp error of computing ``f'``), and the intercepts are rounded outward.
+
+A unit outside a layer's ``units`` mask passes through: every function here gives it the identity's
+lines (slope 1, intercept 0), which are exact.
 """
 
 from __future__ import annotations
@@ -23,10 +26,13 @@ from nnverify.fparith import ETA, U, down, up, widen
 from nnverify.model.layers import Sigmoid, Tanh, sigmoid, sigmoid_derivative, tanh_derivative
 
 
-def relu_slopes(lo, hi):
+def relu_slopes(lo, hi, units=None):
     """Per unit: ``(mid, low_slope, up_slope)``; ``mid`` marks the unstable units, ``low_slope`` is 0
-    or 1, ``up_slope`` is 1 (active), 0 (inactive) or ``u / (u - l)`` rounded up (unstable)."""
+    or 1, ``up_slope`` is 1 (active), 0 (inactive) or ``u / (u - l)`` rounded up (unstable). A unit
+    outside the layer's ``units`` mask passes through: it gets what an active unit gets (the identity)."""
     on, off = lo >= 0, hi <= 0
+    if units is not None:
+        on, off = on | ~units, off & units
     mid = ~(on | off)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # >= u / (u - l) (the rounding of the difference and the division, an underflowing quotient
@@ -46,6 +52,8 @@ def leaky_lines(layer, lo, hi):
     function, its rounding charged as stated there."""
     a = layer.alpha
     on, off = lo >= 0, hi <= 0
+    if layer.units is not None:  # a passed unit gets an active one's lines, the identity
+        on, off = on | ~layer.units, off & layer.units
     mid = ~(on | off)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         num = up(hi - down(a * lo))  # >= u - alpha l
@@ -71,4 +79,6 @@ def smooth_lines(layer, lo, hi):
     lam = np.maximum(np.minimum(deriv(lo), deriv(hi)) - 128 * U, 0.0)  # <= the true minimum slope
     low_icpt = down(f_lo - up(lam * lo))  # f(z) >= f(l) + lam (z - l) >= lam z + low_icpt
     up_icpt = up(f_hi - down(lam * hi))  # f(z) <= f(u) - lam (u - z) <= lam z + up_icpt
+    if layer.units is not None:  # a passed unit: the identity, lines of slope 1 and intercept 0 (exact)
+        lam, low_icpt, up_icpt = layer.passing(lam, 1.0), layer.passing(low_icpt, 0.0), layer.passing(up_icpt, 0.0)
     return lam, low_icpt, lam, up_icpt

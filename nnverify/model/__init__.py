@@ -4,6 +4,6 @@ Everything above this package sees a network only as a :class:`Network` of layer
 (ONNX, torch) build one and nothing else."""
 
 from nnverify.model.load import load_model
-from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Tanh
+from nnverify.model.network import Dense, LeakyReLU, Network, ReLU, Sigmoid, Softmax, Tanh
 
-__all__ = ["Dense", "LeakyReLU", "Network", "ReLU", "Sigmoid", "Tanh", "load_model"]
+__all__ = ["Dense", "LeakyReLU", "Network", "ReLU", "Sigmoid", "Softmax", "Tanh", "load_model"]

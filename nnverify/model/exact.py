@@ -28,13 +28,18 @@ def _dense(layer: Dense, v) -> list:
     return affine(layer.W, layer.b, v)
 
 
+def _acting(layer, v):
+    """Per unit: whether ``layer`` acts on it (False where it passes the value through)."""
+    return [True] * len(v) if layer.units is None else [bool(on) for on in layer.units]
+
+
 def _relu(layer: ReLU, v) -> list:
-    return [a if a > 0 else Fraction(0) for a in v]
+    return [a if a > 0 or not on else Fraction(0) for a, on in zip(v, _acting(layer, v))]
 
 
 def _leaky_relu(layer: LeakyReLU, v) -> list:
     alpha = Fraction(float(layer.alpha))
-    return [a if a >= 0 else alpha * a for a in v]
+    return [a if a >= 0 or not on else alpha * a for a, on in zip(v, _acting(layer, v))]
 
 
 # the layer kinds with an exact rational semantics (a subset of nnverify.model.layers.LAYER_KINDS)

@@ -15,10 +15,10 @@ import numpy as np
 
 from nnverify.errors import ModelError
 from nnverify.fparith import ETA, SLACK, gamma
-from nnverify.model.layers import ACTIVATIONS, LAYER_KINDS, Dense, LeakyReLU, ReLU, Sigmoid, Tanh
+from nnverify.model.layers import ACTIVATIONS, LAYER_KINDS, Dense, LeakyReLU, ReLU, Sigmoid, Softmax, Tanh
 
 __all__ = ["ACTIVATIONS", "LAYER_KINDS", "Dense", "FusionOverflow", "LeakyReLU", "Network", "ReLU", "Sigmoid",
-           "Tanh", "compose", "describe", "forward", "forward_layers", "simplify"]
+           "Softmax", "Tanh", "compose", "describe", "forward", "forward_layers", "simplify"]
 
 FORWARD_BYTES = 32 << 20  # memory for one layer's values in one chunk of a forward pass
 
@@ -58,6 +58,9 @@ class Network:
                     )
                 sizes.append(layer.out_size)
             else:
+                if layer.units is not None and layer.units.size != sizes[-1]:
+                    raise ModelError(f"{self.source or 'network'}: a {layer.name} layer's units mask has "
+                                     f"{layer.units.size} entries but the layer before gives {sizes[-1]} values")
                 sizes.append(sizes[-1])
         object.__setattr__(self, "layers", layers)
         object.__setattr__(self, "sizes", tuple(sizes))

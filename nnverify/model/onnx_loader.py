@@ -20,6 +20,7 @@ import numpy as np
 from nnverify.errors import ModelError
 from nnverify.model.load import file_sha256
 from nnverify.model.network import Dense, Network, simplify
+from nnverify.model.onnx_graph import lift
 from nnverify.model.onnx_ops import EITHER_SIDE, OPS
 from nnverify.model.onnx_proto import api
 
@@ -48,8 +49,19 @@ def load_onnx(path, output: str | None = None) -> Network:
     consts = _initializers(path, graph)
     nodes = _feeding(_static_shapes(model, consts), out)
     x, shape = _the_input(path, graph, consts)
-    chain = _Chain(path, x.name, shape, _opset(path, model), model.functions)
+    opset = _opset(path, model)
     _single_assignment(path, graph)
+    given = dict(consts)
+    try:
+        layers = _chain(path, nodes, consts, x.name, shape, opset, model.functions, out)
+    except ModelError:  # not a chain, or a chain with a step only the graph reader takes (Slice, Concat ...)
+        layers = lift(path, nodes, given, x.name, shape, opset, model.functions, out, _Chain)
+    return Network(layers, tuple(shape), x.name, out, str(path), file_sha256(path))
+
+
+def _chain(path, nodes, consts, name, shape, opset, functions, out) -> tuple:
+    """The layers of a graph that is a chain (every node on the running tensor and constants), fused."""
+    chain = _Chain(path, name, shape, opset, functions)
     for node in nodes:
         chain.step(node, consts)
     if chain.cur != out:
@@ -60,10 +72,9 @@ def load_onnx(path, output: str | None = None) -> Network:
         layers.insert(0, Dense(np.eye(_square(path, chain.size0, "the identity before the first activation")),
                                np.zeros(chain.size0)))
     try:
-        layers = simplify(layers)
+        return simplify(layers)
     except ModelError as e:
         raise ModelError(f"{path}: fusing consecutive affine layers: {e}") from None
-    return Network(layers, chain.shape0, x.name, out, str(path), file_sha256(path))
 
 
 def _read(path):
@@ -273,7 +284,7 @@ class _Chain:
                             "only one input of a node may depend on the model input")
         if op not in OPS:
             hint = ""
-            if op in ("Softmax", "LogSoftmax", "ArgMax", "ReduceLogSumExp") and node.input:  # a policy head: the logits
+            if op in ("ArgMax", "ReduceLogSumExp") and node.input:  # a policy head: the logits
                 hint = (f" (comparisons of its outputs are those of its input, the logits: verify that tensor with "
                         f"--output {node.input[0]})")
             self.fail(node, f"unsupported operator {op}{hint}; supported: {', '.join(sorted(OPS))}")

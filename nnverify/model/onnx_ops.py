@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from nnverify.fparith import SLACK, TINY, U
-from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Tanh
+from nnverify.model.network import Dense, LeakyReLU, ReLU, Sigmoid, Softmax, Tanh
 
 _EPSILON = float(np.float32(1e-5))  # ONNX attributes are float32: these are their defaults
 _LEAK = float(np.float32(0.01))
@@ -167,6 +167,23 @@ def _activation(kind, attr=None, default=None):
     def op(chain, node, pos, args, attrs):
         chain.add(node, kind, *([float(attrs.get(attr, default))] if attr else []))
     return op
+
+
+def _op_softmax(chain, node, pos, args, attrs):
+    """``Softmax``/``LogSoftmax`` over all the values of the running tensor (a policy's head: a batch-1
+    tensor normalised along its one non-trivial axis). ONNX normalises along ``axis`` (default -1) since
+    opset 13, and before it over the tensor flattened from ``axis`` (default 1) on; a softmax of several
+    groups (a batch, or rows of a matrix) is refused."""
+    rank = len(chain.shape)
+    axis = int(attrs.get("axis", -1 if chain.opset >= 13 else 1))
+    if not -rank <= axis < max(rank, 1):
+        chain.fail(node, f"axis {axis} is out of range for a tensor of rank {rank}")
+    axis %= max(rank, 1)
+    group = (chain.shape[axis] if rank else 1) if chain.opset >= 13 else math.prod(chain.shape[axis:])
+    if group != chain.size:
+        chain.fail(node, f"normalises {chain.size // max(group, 1)} groups of {group} values (shape {chain.shape}, "
+                         f"axis {axis}); nnverify reads a softmax over all the values of its input")
+    chain.add(node, Softmax, node.op_type == "LogSoftmax")
 
 
 def _op_flatten(chain, node, pos, args, attrs):
@@ -339,6 +356,8 @@ OPS = {
     "LeakyRelu": (_activation(LeakyReLU, "alpha", _LEAK), {"alpha"}),
     "Tanh": (_activation(Tanh), set()),
     "Sigmoid": (_activation(Sigmoid), set()),
+    "Softmax": (_op_softmax, {"axis"}),
+    "LogSoftmax": (_op_softmax, {"axis"}),
     "Flatten": (_op_flatten, {"axis"}),
     "Reshape": (_op_reshape, {"shape", "allowzero"}),
     "Squeeze": (_op_squeeze, {"axes"}),

@@ -22,12 +22,22 @@ layer. (A sigmoid threshold below the smallest normal, ``2.2e-308``, cannot be: 
 by that much. Near the image's ends the bracket is sound but wide, about ``16u / s'(theta)``.) Counterexamples
 are still confirmed on the whole network and the original property.
 
-:data:`FOLDS` maps the layer kinds that can be folded to their rule; an order-preserving but not
-element-wise head (softmax) would be a second rule with comparisons only.
+A **softmax** (or log-softmax) head keeps the order of its inputs, though it is not element-wise:
+``y_j / y_i = exp(x_j - x_i)``, so a comparison ``c y_j - c y_i <= 0`` is ``c x_j - c x_i <= 0``
+exactly (argmax properties of a policy's probabilities are those of its logits), and through a
+log-softmax every row whose weights sum to zero is the same row of the logits. A threshold on a
+probability is not restated: the softmax is then bounded by its own sound interval rule
+(:data:`nnverify.bounds.interval.IBP`).
+
+A layer acting on some units only (its ``units`` mask) passes the others through: a row reading
+passed units only is kept as it is, one mixing passed and acted-on units is not restated.
+
+:data:`FOLDS` maps the layer kinds that can be folded to their rule.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -35,7 +45,7 @@ import numpy as np
 
 from nnverify.bounds.interval import IBP
 from nnverify.fparith import up
-from nnverify.model.layers import Sigmoid, Tanh
+from nnverify.model.layers import Sigmoid, Softmax, Tanh
 from nnverify.model.network import Network
 from nnverify.spec.property import Polytope, Property
 
@@ -49,26 +59,67 @@ class Folded:
     net: Network  #: the network without its last layer
     unsafe: tuple  #: the unsafe polytopes on ``net``'s outputs (thresholds at their lower bracket end)
     slack: np.ndarray  #: per row (stacked as the polytopes are), what a proof of safety must add
-    activation: str  #: the name of the folded layer ("Tanh")
+    activation: str  #: the name of the folded layer ("Tanh"; several: "Softmax, Tanh", the last layer first)
 
 
 def fold(net: Network, prop: Property) -> Folded | None:
     """``prop`` restated on the inputs of ``net``'s last layer, when that is a layer of :data:`FOLDS`
-    and every row of the property can be restated; else None (the layer is relaxed)."""
-    last = net.layers[-1]
-    rule = FOLDS.get(type(last))
-    if rule is None or len(net.layers) < 2 or not prop.unsafe:
+    and every row of the property can be restated; else None (the layer is relaxed). Then the same
+    for the layer before, as long as the last one is foldable (a network ending in one activation layer
+    per kind, as a graph's heads become: see ``units`` in :mod:`nnverify.model.layers`), except that a
+    row already carrying a slack is not restated twice."""
+    layers, polys, slack, names = net.layers, prop.unsafe, None, []
+    while len(layers) >= 2 and type(layers[-1]) in FOLDS and polys:
+        restated = _restate(layers[-1], polys, slack)
+        if restated is None:
+            break
+        polys, slack = restated
+        names.append(layers[-1].name)
+        layers = layers[:-1]
+    if not names:
         return None
-    polys, slacks = [], []
-    for poly in prop.unsafe:
-        rows = [rule(last, a, b) for a, b in zip(poly.A, poly.b)]
-        if any(r is None for r in rows):
-            return None
-        polys.append(Polytope(np.array([r[0] for r in rows]).reshape(-1, poly.A.shape[1]),
-                              np.array([r[1] for r in rows]), poly.strict))
+    inner = Network(layers, net.input_shape, net.input_name, net.output_name, net.source)
+    return Folded(inner, polys, slack, ", ".join(names))
+
+
+def _restate(last, polys, slack):
+    """Every row of ``polys`` restated on the inputs of ``last`` (``slack``: per stacked row, what the
+    rows carry already, or None), with the new slacks; or None."""
+    rule = FOLDS[type(last)]
+    size = polys[0].A.shape[1]
+    acting = np.ones(size, dtype=bool) if last.units is None else last.units
+    out, slacks, at = [], [], 0
+    for poly in polys:
+        rows = []
+        for a, b in zip(poly.A, poly.b):
+            nz = np.flatnonzero(a)
+            carried = 0.0 if slack is None else float(slack[at])
+            at += 1
+            if not np.any(acting[nz]):  # a row of passed units only (or a constant row): as it is
+                rows.append((a, b, carried))
+            elif carried or not np.all(acting[nz]):  # a slack already, or passed and acted-on units mixed
+                return None
+            else:
+                rows.append(rule(last, a, b))
+            if rows[-1] is None:
+                return None
+        out.append(Polytope(np.array([r[0] for r in rows]).reshape(-1, size), np.array([r[1] for r in rows]),
+                            poly.strict))
         slacks.extend(r[2] for r in rows)
-    inner = Network(net.layers[:-1], net.input_shape, net.input_name, net.output_name, net.source)
-    return Folded(inner, tuple(polys), np.array(slacks, dtype=np.float64), last.name)
+    return tuple(out), np.array(slacks, dtype=np.float64)
+
+
+def _fold_order(layer, a, b):
+    """One row ``a · y <= b`` through a Softmax (all of whose units the row reads): a comparison ``c
+    y_j - c y_i`` against 0 is the same comparison of the inputs, exactly (``y_j / y_i = exp(x_j -
+    x_i)``); through a LogSoftmax so is any row whose weights sum to zero (``a · y = a · x - (sum a)
+    logsumexp(x)``), computed exactly. Any other row (a threshold on a probability) is not restated."""
+    nz = np.flatnonzero(a)
+    if nz.size == 2 and b == 0 and a[nz[0]] == -a[nz[1]]:
+        return a, b, 0.0
+    if layer.log and sum(Fraction(float(v)) for v in a[nz]) == 0:
+        return a, b, 0.0
+    return None
 
 
 def _fold_increasing(layer, a, b):
@@ -105,8 +156,10 @@ def _fold_increasing(layer, a, b):
 
 
 def _certified(layer, theta):
-    """A sound interval ``[lo, hi]`` of the real ``layer(theta)``."""
-    lo, hi = IBP[type(layer)](layer, np.array([[theta]]), np.array([[theta]]))
+    """A sound interval ``[lo, hi]`` of the real ``layer(theta)``: the function itself, whatever units the
+    layer acts on (with a ``units`` mask its rule would pass a one-unit input through)."""
+    whole = dataclasses.replace(layer, units=None)
+    lo, hi = IBP[type(whole)](whole, np.array([[theta]]), np.array([[theta]]))
     return float(lo[0, 0]), float(hi[0, 0])
 
 
@@ -139,4 +192,5 @@ def _bracket_end(layer, t, side: int):
 FOLDS = {
     Tanh: _fold_increasing,
     Sigmoid: _fold_increasing,
+    Softmax: _fold_order,
 }

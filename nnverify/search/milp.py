@@ -51,19 +51,23 @@ from nnverify.model import exact
 from nnverify.model.layers import Dense, ReLU
 
 
-def _affine_phases(zl, zu):
+def _affine_phases(layer, zl, zu):
     """Another affine layer after the affine one: every unit passes as it is (active)."""
     return np.ones(zl.size, dtype=bool), np.zeros(zl.size, dtype=bool)
 
 
-def _relu_phases(zl, zu):
+def _relu_phases(layer, zl, zu):
     """A ReLU after the affine layer: active where ``z >= 0``, inactive where ``z <= 0``, unstable (a
-    binary, the encoding above) elsewhere."""
-    return zl >= 0, zu <= 0
+    binary, the encoding above) elsewhere; a unit outside its ``units`` mask passes as it is (active:
+    a linear equality, no binary)."""
+    on, off = zl >= 0, zu <= 0
+    if layer.units is not None:
+        on, off = on | ~layer.units, off & layer.units
+    return on, off
 
 
-# what follows an affine layer -> its units' (active, inactive) masks from the bounds (zl, zu) entering it;
-# the layer kinds this program encodes are the keys (a subset of nnverify.model.layers.LAYER_KINDS)
+# what follows an affine layer -> its units' (active, inactive) masks from the layer and the bounds (zl, zu)
+# entering it; the layer kinds this program encodes are the keys (a subset of nnverify.model.layers.LAYER_KINDS)
 PHASES = {Dense: _affine_phases, ReLU: _relu_phases}
 SUPPORTED = tuple(PHASES)
 TOL = 1e-9  # HiGHS's feasibility, integrality and dual tolerances
@@ -79,6 +83,10 @@ def require_supported(layers) -> None:
     if bad:
         raise OptionsError(f"the exact check (complete=True) needs a network of Dense and ReLU layers; "
                            f"this one has {', '.join(bad)}")
+    # each ReLU is encoded with the affine layer before it: one that follows another activation (or opens
+    # the network) would be skipped, so such a network is refused rather than misread
+    if any(not layer.is_affine and (k == 0 or not layers[k - 1].is_affine) for k, layer in enumerate(layers)):
+        raise OptionsError("the exact check (complete=True) needs every ReLU layer to follow a Dense layer")
     try:
         import cvxpy  # noqa: F401
     except ImportError:  # pragma: no cover - cvxpy is a dependency
@@ -172,7 +180,7 @@ class _Scaled:
                 self.out, self.out_err, self.theta = zh, z_err, -z_c / z_r
                 self.theta_err = 2 * U * np.abs(self.theta)
                 break
-            on, off = PHASES[type(layers[k + 1])](zl, zu)
+            on, off = PHASES[type(layers[k + 1])](layers[k + 1], zl, zu)
             mid = np.flatnonzero(~(on | off))
             act = np.flatnonzero(on)
             if mid.size and np.max(z_rerr[mid]) > WIDEN / 4:
