@@ -5,6 +5,7 @@ checked against a Monte Carlo share.
     python benchmarks/violation_rate.py                 # every case, 5 and 10 s budgets
     python benchmarks/violation_rate.py --times 5,10,20 --only tanh
     python benchmarks/violation_rate.py --jobs 1
+    python benchmarks/violation_rate.py --new-only --method alpha   # optimised ReLU slopes
 
 Cases:
 
@@ -101,6 +102,7 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--study", action="store_true", help="every property of the retraction study's two policies")
     ap.add_argument("--new-only", action="store_true", help="only the new bookkeeping (no baseline column)")
+    ap.add_argument("--method", default="crown", help="bound method of both columns (crown, alpha, ...)")
     a = ap.parse_args(argv)
     times = [float(t) for t in a.times.split(",")]
     print(f"{'case':<16} {'MC share':>18} {'s':>4}  {'whole boxes [lower, upper] gap':<40} "
@@ -117,7 +119,8 @@ def main(argv=None):
                 if a.new_only and not new:
                     row.append((None, True))
                     continue
-                opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=new, fold=new)
+                opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=new, fold=new,
+                                              method=a.method)
                 r = nnverify.verify(net, prop, opts).violation_rate
                 ok = r.lower - 4 * se <= p <= r.upper + 4 * se
                 row.append((r, ok))

@@ -7,7 +7,7 @@
 
 * models: :func:`load_model` (ONNX files, torch ``nn.Sequential``) builds a :class:`Network`
   (:mod:`nnverify.model`);
-* bounds: :func:`compute_bounds` (``method="interval"``, ``"linear"``, ``"crown"``; :mod:`nnverify.bounds`);
+* bounds: :func:`compute_bounds` (``method="interval"``, ``"linear"``, ``"crown"``, ``"alpha"``; :mod:`nnverify.bounds`);
 * properties: :class:`Property` over :class:`Box` es, from :func:`load_properties` (YAML, VNN-LIB;
   :mod:`nnverify.spec`);
 * verification: :func:`verify` with :class:`VerifyOptions` gives a :class:`Result` with a

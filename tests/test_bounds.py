@@ -12,7 +12,7 @@ from nnverify import compute_bounds
 from nnverify.bounds import margin_layers
 from nnverify.model.network import Dense, Network, ReLU, compose
 
-METHODS = ["interval", "linear", "crown"]
+METHODS = ["interval", "linear", "crown", "alpha"]
 
 
 def tiny():

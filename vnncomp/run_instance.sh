@@ -11,9 +11,10 @@ TIMEOUT=$6
 HERE=$(cd "$(dirname "$0")" && pwd)
 NNVERIFY=${NNVERIFY:-"$HERE/../.venv/bin/nnverify"}
 ONNX=$("$HERE/unpack.sh" "$ONNX") || { echo unknown > "$RESULT"; exit 0; }
-# leave a second for start-up and writing the result; the search stops itself at its timeout
+# leave a second for start-up and writing the result; the search stops itself at its timeout. alpha
+# (optimised ReLU slopes): 100 s against 155 s for crown on the 186 ACAS Xu instances (docs/benchmarks.md)
 BUDGET=$(python3 -c "print(max(float('$TIMEOUT') - 1.0, 1.0))")
-"$NNVERIFY" check "$ONNX" "$VNNLIB" --decide --quiet --timeout "$BUDGET" --vnncomp-result "$RESULT"
+"$NNVERIFY" check "$ONNX" "$VNNLIB" --decide --method alpha --quiet --timeout "$BUDGET" --vnncomp-result "$RESULT"
 status=$?
 # 0 unsat, 1 sat, 3 unknown/timeout: the result file says which; anything else is an error
 if [ $status -ne 0 ] && [ $status -ne 1 ] && [ $status -ne 3 ]; then

@@ -8,8 +8,9 @@ them, so adding a method means adding an entry here, not editing the layers. Wit
 ``upper_needed=False`` a method may return looser (still sound) upper bounds to save work.
 
 Each method keeps one rule per layer kind in a table keyed by the classes of
-:mod:`nnverify.model.layers` (``interval.IBP``, ``linear.LINEAR``, ``crown.CROWN``); the forward
-methods share one layer loop, :func:`~nnverify.bounds.base.propagate`.
+:mod:`nnverify.model.layers` (``interval.IBP``, ``linear.LINEAR``, ``crown.CROWN``; ``alpha`` is crown
+with the outputs' ReLU slopes optimised, :mod:`nnverify.bounds.alpha`); the forward methods share one
+layer loop, :func:`~nnverify.bounds.base.propagate`.
 
 The verifier never bounds ``y`` and then subtracts intervals: for the rows ``A`` of a property's unsafe
 set it bounds the margins ``A y - b`` directly, by composing ``A`` into the network's last affine layer
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nnverify.bounds.alpha import alpha_bounds
 from nnverify.bounds.base import Bounds
 from nnverify.bounds.crown import crown_bounds
 from nnverify.bounds.interval import interval_bounds
@@ -51,6 +53,7 @@ METHODS = {
     "interval": _Valid(interval_bounds),
     "linear": _Valid(linear_bounds),
     "crown": _Valid(crown_bounds),
+    "alpha": _Valid(alpha_bounds),
 }
 
 

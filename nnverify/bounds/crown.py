@@ -215,7 +215,7 @@ def _backward(layers, data, lam, lower, upper, slopes=None):
     return out, lam, const
 
 
-def _refine(layers, data, k, z, lower, upper, chunk: int = 512, optimise=None):
+def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     """Tighten the bounds ``z`` entering the ReLU or LeakyReLU ``layers[k]`` by backward bounds through
     ``layers[:k]``, for the units that ``z`` leaves unstable; the others keep their bounds."""
     lo, hi = z
@@ -234,8 +234,7 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512, optimise=None):
         start[p, 0, u] = 1.0
         start[p, 1, u] = -1.0
         sub = [tuple(a[b] for a in dk) for dk in data[:k]]
-        slopes = None if optimise is None else optimise(layers[:k], sub, start, lower[b], upper[b])
-        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b], slopes)
+        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
         lo[b, u] = np.fmax(lo[b, u], val[:, 0])
         hi[b, u] = np.fmin(hi[b, u], -val[:, 1])
     return lo, hi
@@ -254,8 +253,8 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     stable are not refined.
 
     ``optimise(layers, data, lam, lower, upper)``, optional, returns lower slopes for the ReLU layers
-    of each backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); with it, the ReLU layers
-    with one activation below are refined too (their slopes can be chosen per unit).
+    of the outputs' backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); the refinement of
+    the units before each ReLU keeps crown's own slopes.
     """
     fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
     if not any(layer.is_affine for layer in layers):
@@ -265,9 +264,8 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        below = 1 if optimise is not None else 2
-        if type(layer) in (ReLU, LeakyReLU) and activations >= below and layers[k - 1].is_affine:
-            pre[k] = _refine(layers, data, k, pre[k], lower, upper, optimise=optimise)
+        if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
+            pre[k] = _refine(layers, data, k, pre[k], lower, upper)
             out_lo, out_hi = pre[k + 1]  # the activation of the refined bounds, kept inside the forward ones
             act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
             pre[k + 1] = (np.fmax(out_lo, act_lo), np.fmin(out_hi, act_hi))

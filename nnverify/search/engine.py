@@ -28,7 +28,7 @@ outward. What is left when the budget runs out (depth, boxes, time, Ctrl-C) coun
 side of ``upper``, never as safe. Bounds that are not finite (huge boxes) prove nothing: such a box
 stays unknown and is split.
 
-**Partial volumes** (``partial=True``, with bounds that carry affine functions: ``crown``; not in
+**Partial volumes** (``partial=True``, with bounds that carry affine functions: ``crown``, ``alpha``; not in
 ``decide`` mode, where only the status matters). An unknown box's affine bounds of its margins prove
 parts of it safe and parts violated (:mod:`nnverify.search.partial`). Those parts are computed for each
 child from its parent's affine bounds when the parent is cut (the functions hold on every sub-box), and
@@ -74,7 +74,7 @@ EXACT_ANSWERS = {"safe": Status.VERIFIED, "violated": Status.VIOLATED, "unknown"
 class VerifyOptions:
     """The long tail of options of :func:`verify`; every field has a working default."""
 
-    method: str = "crown"  #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown)
+    method: str = "crown"  #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown, alpha)
     split: str = "smear"  #: split heuristic, a key of nnverify.search.split.SPLITS (smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown

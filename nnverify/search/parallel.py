@@ -93,7 +93,38 @@ def shutdown():
 atexit.register(shutdown)
 
 
-class ParallelBound:
+class PartedBound:
+    """What every pool that cuts a batch into parts shares (:class:`ParallelBound` here,
+    :class:`~nnverify.search.ray_pool.RayBound` on a cluster): the BLAS limit, the cuts, each part's
+    arguments, and the rule that stops sharing when it does not pay. Subclasses set ``fn``, ``jobs``,
+    ``min_part`` and ``losses``."""
+
+    def limits(self):
+        """A context holding this process to one BLAS thread while the search runs in parallel."""
+        return threadpool_limits(1, user_api="blas") if self.jobs > 1 else nullcontext()
+
+    def spans(self, n):
+        """The ``(start, end)`` rows of each part of a batch of ``n`` boxes, or None to bound it here."""
+        parts = min(self.jobs, n // self.min_part)
+        if parts <= 1 or self.losses >= 3:
+            return None
+        cuts = np.linspace(0, n, parts + 1).astype(int)
+        return list(zip(cuts[:-1], cuts[1:]))
+
+    @staticmethod
+    def prior_part(prior, a, b):
+        """Rows ``a:b`` of the bounds known entering the layers (see :mod:`nnverify.bounds.prior`)."""
+        return None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
+
+    def joined(self, results, started, alone, keep):
+        """The parts' bounds in order; a batch that took longer than 0.9 of ``alone`` (one process, as
+        estimated) counts as a loss, three in a row keep the rest of the search here."""
+        out = Bounds.concat(results)
+        self.losses = self.losses + 1 if time.perf_counter() - started > 0.9 * alone else 0
+        return out if keep else Bounds(out.lower, out.upper)
+
+
+class ParallelBound(PartedBound):
     """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` processes per batch; batches
     of fewer than ``2 * min_part`` boxes stay in this process.
 
@@ -106,22 +137,17 @@ class ParallelBound:
         self.fn, self.jobs, self.min_part = fn, jobs, min_part
         self.losses = 0
 
-    def limits(self):
-        """A context holding this process to one BLAS thread while the search runs in parallel."""
-        return threadpool_limits(1, user_api="blas") if self.jobs > 1 else nullcontext()
-
     def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
         n = lower.shape[0]
-        parts = min(self.jobs, n // self.min_part)
-        if parts <= 1 or self.losses >= 3:
+        spans = self.spans(n)
+        if spans is None:
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        parts = len(spans)
 
         def part(a, b):
-            p = None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
-            return (layers, lower[a:b], upper[a:b]), {"keep": keep, "upper_needed": upper_needed, "prior": p}
+            kw = {"keep": keep, "upper_needed": upper_needed, "prior": self.prior_part(prior, a, b)}
+            return (layers, lower[a:b], upper[a:b]), kw
 
-        cuts = np.linspace(0, n, parts + 1).astype(int)
-        spans = list(zip(cuts[:-1], cuts[1:]))
         t0 = time.perf_counter()
         try:
             pool = _get_pool(parts - 1)
@@ -143,6 +169,4 @@ class ParallelBound:
                 shutdown()
                 args, kw = part(*span)
                 results.append(self.fn(*args, **kw))
-        out = Bounds.concat(results)
-        self.losses = self.losses + 1 if time.perf_counter() - t0 > 0.9 * alone else 0
-        return out if keep else Bounds(out.lower, out.upper)
+        return self.joined(results, t0, alone, keep)

@@ -28,15 +28,13 @@ import signal
 import threading
 import time
 import uuid
-from contextlib import nullcontext
 
-import numpy as np
 import ray
 from ray.exceptions import RayError, RayTaskError
 from threadpoolctl import threadpool_limits
 
-from nnverify.bounds.base import Bounds
 from nnverify.errors import OptionsError
+from nnverify.search.parallel import PartedBound
 from nnverify.search.pools import check_ray_address
 
 HELD = 4  #: bound functions and layers an actor keeps, the most recent searches'
@@ -142,7 +140,7 @@ def shutdown():
     _pool, _pool_session = [], None
 
 
-class RayBound:
+class RayBound(PartedBound):
     """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` parts per batch, all but the
     first on Ray actors; batches of fewer than ``2 * min_part`` boxes stay in this process. See the
     module docstring."""
@@ -155,22 +153,16 @@ class RayBound:
         self.token = uuid.uuid4().hex
         self.layers, self.ref = None, None
 
-    def limits(self):
-        """A context holding this process to one BLAS thread while the search runs in parallel."""
-        return threadpool_limits(1, user_api="blas") if self.jobs > 1 else nullcontext()
-
     def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
         n = lower.shape[0]
-        parts = min(self.jobs, n // self.min_part)
-        if parts <= 1 or self.losses >= 3:
+        spans = self.spans(n)
+        if spans is None:
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        parts = len(spans)
 
         def part(a, b):
-            p = None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
-            return lower[a:b], upper[a:b], keep, upper_needed, p
+            return lower[a:b], upper[a:b], keep, upper_needed, self.prior_part(prior, a, b)
 
-        cuts = np.linspace(0, n, parts + 1).astype(int)
-        spans = list(zip(cuts[:-1], cuts[1:]))
         t0 = time.perf_counter()
         try:
             members = self._ready(layers, parts - 1)
@@ -190,9 +182,7 @@ class RayBound:
                 except Exception:  # pragma: no cover - finished, or gone with its actor
                     pass
             raise
-        out = Bounds.concat(results)
-        self.losses = self.losses + 1 if time.perf_counter() - t0 > 0.9 * alone else 0
-        return out if keep else Bounds(out.lower, out.upper)
+        return self.joined(results, t0, alone, keep)
 
     def _ready(self, layers, k: int) -> list:
         """``k`` actors holding this search's function and ``layers`` (put in the object store once)."""

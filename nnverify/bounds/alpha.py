@@ -1,0 +1,124 @@
+"""Optimised ReLU lower slopes for the output bounds (alpha-CROWN), sound under rounding.
+
+crown's lower line for an unstable ReLU unit is ``0`` or ``z``, whichever the adaptive rule picks. Any
+slope ``alpha`` in ``[0, 1]`` gives a valid lower line ``alpha z``, and the best one depends on the
+bound being computed. ``alpha`` chooses, for each output row (a property margin) separately, the
+slopes of every ReLU layer that make that row's backward bound largest. The units before each ReLU
+are refined as crown refines them, with crown's slopes: optimising those too (as alpha-CROWN does)
+made fewer boxes but a slower search on every ACAS Xu instance measured (docs/benchmarks.md).
+
+The choice is plain float arithmetic and needs no soundness of its own: projected gradient ascent
+(Adam steps, the step size decaying) on the backward bound as a function of the slopes, started at
+crown's slopes, keeping each row's best. The gradient is the relaxed network evaluated forwards at
+the box corner the bound picks (the adjoint of the backward pass). The slopes it returns are only
+numbers in ``[0, 1]``. The bound is then computed with them by crown's own backward pass, where every
+rounding is charged (:func:`nnverify.bounds.crown._back_relu`), and intersected with the forward
+bounds as crown's is.
+
+Cost: ``STEPS`` backward and forward passes of the output rows, on top of crown's work. It pays on
+the hardest decision problems of deep networks (ACAS Xu 4_2 property 2), not on the others measured,
+nor for violation rates (docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnverify.bounds.crown import crown_bounds
+from nnverify.model.layers import ReLU
+
+STEPS = 6  #: gradient steps per bound
+RATE = 0.25  #: Adam's first step size, in slope units
+DECAY = 0.85  #: of the step size, per step (settles the slopes near a kink of the bound)
+_B1, _B2 = 0.9, 0.999
+
+
+def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: float = RATE):
+    """Lower slopes ``{k: (n, r, m_k)}`` for the ReLU layers ``k`` of ``layers`` that have unstable
+    units, chosen to make the backward lower bounds of the rows ``lam`` (n, r, outputs) over the boxes
+    largest; None when there is nothing to choose. ``data`` is crown's per-layer data."""
+    relus = [k for k, layer in enumerate(layers) if type(layer) is ReLU and data[k][6].any()]
+    if not relus or steps <= 0:
+        return None
+    n, r = lam.shape[:2]
+    alpha = {k: np.broadcast_to(data[k][0][:, None, :], (n, r, data[k][0].shape[1])).copy() for k in relus}
+    mid = {k: data[k][6][:, None, :] for k in relus}
+    best = {k: a.copy() for k, a in alpha.items()}
+    best_val = np.full((n, r), -np.inf)
+    m1 = {k: np.zeros_like(a) for k, a in alpha.items()}
+    m2 = {k: np.zeros_like(a) for k, a in alpha.items()}
+    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        for t in range(1, steps + 1):
+            val, grad = _value_and_gradient(layers, data, lam, alpha, lower, upper)
+            better = val > best_val
+            best_val = np.where(better, val, best_val)
+            for k in relus:
+                best[k][better] = alpha[k][better]
+                g = np.where(mid[k] & np.isfinite(grad[k]), grad[k], 0.0)
+                m1[k] = _B1 * m1[k] + (1 - _B1) * g
+                m2[k] = _B2 * m2[k] + (1 - _B2) * g * g
+                step = rate * DECAY ** (t - 1) * (m1[k] / (1 - _B1**t)) / (np.sqrt(m2[k] / (1 - _B2**t)) + 1e-12)
+                alpha[k] = np.clip(alpha[k] + step, 0.0, 1.0)
+        val, _ = _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient=False)
+        better = val > best_val
+        for k in relus:
+            best[k][better] = alpha[k][better]
+    return best
+
+
+def _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient: bool = True):
+    """The backward lower bound of the rows ``lam`` with the slopes ``alpha`` (float, nothing rounded
+    outward) and its gradient in each ``alpha[k]``."""
+    n, r = lam.shape[:2]
+    c = np.zeros((n, r))
+    signs, weights = {}, {}
+    for k in range(len(layers) - 1, -1, -1):
+        layer = layers[k]
+        d = data[k]
+        if layer.is_affine:
+            c = c + lam @ layer.b
+            lam = (lam.reshape(n * r, -1) @ layer.W).reshape(n, r, layer.in_size)
+        elif k in alpha:
+            neg = np.minimum(lam, 0.0)
+            pos = lam - neg
+            signs[k] = pos > 0
+            weights[k] = pos
+            c = c + np.einsum("nrm,nm->nr", neg, d[2])
+            lam = pos * alpha[k] + neg * d[1][:, None, :]
+        elif type(layer) is ReLU:
+            neg = np.minimum(lam, 0.0)
+            signs[k] = lam > 0
+            c = c + np.einsum("nrm,nm->nr", neg, d[2])
+            lam = (lam - neg) * d[0][:, None, :] + neg * d[1][:, None, :]
+        else:  # general lines (slope, intercept) below and above: data[:4]
+            pos = lam >= 0
+            signs[k] = pos
+            c = c + np.where(pos, lam * d[1][:, None, :], lam * d[3][:, None, :]).sum(axis=2)
+            lam = np.where(pos, lam * d[0][:, None, :], lam * d[2][:, None, :])
+    corner = np.where(lam > 0, lower[:, None, :], upper[:, None, :])
+    val = (lam * corner).sum(axis=2) + c
+    if not gradient:
+        return val, None
+    g = corner  # d val / d lam at each layer: the relaxed network at the corner, forwards
+    grad = {}
+    for k, layer in enumerate(layers):
+        d = data[k]
+        if layer.is_affine:  # one 2-D product (a stacked 3-D one runs a small product per box)
+            g = (g.reshape(n * r, -1) @ layer.W.T).reshape(n, r, layer.out_size) + layer.b
+        elif type(layer) is ReLU:
+            a = alpha[k] if k in alpha else d[0][:, None, :]
+            if k in alpha:
+                grad[k] = weights[k] * g  # val = ... + pos · (alpha z), z's adjoint g
+            t = d[1][:, None, :] * g
+            t += d[2][:, None, :]
+            np.copyto(t, a * g, where=signs[k])
+            g = t
+        else:
+            g = np.where(signs[k], d[0][:, None, :] * g + d[1][:, None, :], d[2][:, None, :] * g + d[3][:, None, :])
+    return val, grad
+
+
+def alpha_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    """crown's bounds with the ReLU lower slopes of the output rows optimised (:func:`optimise_slopes`)."""
+    return crown_bounds(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior,
+                        optimise=optimise_slopes)
