@@ -68,3 +68,13 @@ def test_a_bad_cluster_address_is_refused_before_anything_runs(tmp_path):
     r = CliRunner().invoke(main, ["study", str(MODEL), str(PROPS), "--out", str(tmp_path / "s"), "--ray", "model.onnx"])
     assert r.exit_code == 2 and "--ray model.onnx: expected auto, local, ray://HOST:PORT" in r.output
     assert not (tmp_path / "s").exists()
+
+
+def test_check_with_a_bad_cluster_address_or_without_ray_is_one_line_and_exit_2(monkeypatch):
+    r = CliRunner().invoke(main, ["check", str(MODEL), str(PROPS), "--ray", "model.onnx"])
+    assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+    assert r.output.startswith("error: --ray model.onnx: expected auto, local, ray://HOST:PORT or HOST:PORT")
+    monkeypatch.setattr(pools, "find_spec", lambda name: None)
+    r = CliRunner().invoke(main, ["check", str(MODEL), str(PROPS), "--ray"])  # bare: local
+    assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+    assert r.output.startswith("error: --ray needs Ray, which is not installed")

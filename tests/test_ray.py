@@ -3,6 +3,7 @@
 retried and then reported; an interrupted study recomputes nothing finished; the actor pool
 (nnverify.search.ray_pool) gives the fork pool's bounds bit for bit, also when an actor dies."""
 
+import json
 import os
 import shutil
 import signal
@@ -309,3 +310,26 @@ def test_a_search_whose_actor_dies_still_gives_the_right_answer(tmp_path, monkey
     assert marker.exists()  # an actor died mid-search
     assert there.status == here.status == Status.VERIFIED
     assert (there.violation_rate.lower, there.violation_rate.upper) == (0.0, 0.0)
+
+
+def test_check_on_ray_is_check_here(tmp_path, monkeypatch):
+    """``nnverify check --ray auto`` (the fixture's cluster): the statuses and brackets of a check without
+    Ray, with batches (of up to about 800 boxes, at --max-depth 24) really cut into --jobs parts."""
+    args = [str(MODEL), str(PROPS), "--timeout", "20", "--precision", "0", "--no-partial", "--max-depth", "24",
+            "--jobs", "2", "-q"]
+    cut = []
+    spans = RayBound.spans
+    monkeypatch.setattr(RayBound, "spans", lambda self, n: cut.append(spans(self, n)) or cut[-1])
+    results = {}
+    for name, extra in (("here", []), ("ray", ["--ray", "auto"])):
+        path = tmp_path / f"{name}.json"
+        r = CliRunner().invoke(main, ["check", *args, "--json", str(path), *extra])
+        assert r.exit_code == 1, r.output  # right_wall_never_right is violated
+        report = json.loads(path.read_text())
+        results[name] = [(x["name"], x["status"], x["violation_rate"]["lower"], x["violation_rate"]["upper"],
+                          x["stop_reason"]) for x in report["results"]]
+        assert report["options"]["executor"] == ("ray" if extra else "fork")
+    assert results["ray"] == results["here"]
+    assert results["here"][0][4] == "max_depth"  # not the timeout: the same boxes in both runs
+    assert any(s is not None and len(s) == 2 for s in cut)  # batches went to an actor
+    assert ray.is_initialized()  # the command left the fixture's cluster as it found it

@@ -46,7 +46,7 @@ def test_properties_are_written_from_the_workspace(tmp_path):
     assert inside > 0
 
 
-def test_reproduce_quick_produces_every_file(tmp_path):
+def test_reproduce_quick_produces_every_file(tmp_path, capsys):
     pytest.importorskip("torch")
     pytest.importorskip("matplotlib")
     from examples.retraction import reproduce, study
@@ -68,6 +68,13 @@ def test_reproduce_quick_produces_every_file(tmp_path):
     with open(out / "paper_comparison.csv") as f:
         cmp = list(csv.DictReader(f))
     assert len(cmp) == 6 * (11 + 4)  # every entry of Table II, its three group averages and the overall
+    # the verification is an nnverify study: its results are kept, and a rerun computes nothing again
+    assert (out / "verification" / "summary.csv").stat().st_size > 0
+    capsys.readouterr()
+    again = study.verify_all(out, 0.2)
+    assert "  0 pairs computed now," in capsys.readouterr().out  # (quick runs share files: fewer than 66)
+    assert [(r["policy"], r["property"], r["lower"], r["upper"]) for r in again] == \
+        [(r["policy"], r["property"], float(r["lower"]), float(r["upper"])) for r in rows]
 
 
 def test_the_paper_table_is_transcribed_consistently():

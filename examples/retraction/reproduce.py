@@ -6,7 +6,8 @@
 
 Run it from the repository root. Writes into the output folder: ``policies/<name>.onnx`` (the six
 policies), ``runs/<name>/seed<k>/`` (each training run: ONNX, checkpoint, curve), ``properties.yaml``,
-``violation_table.md`` and ``.csv``, ``evaluation.csv`` (success, limit crossings and tumour exposure
+``verification/`` (each (policy, property) result as it is known, and its summary: a rerun verifies
+only what is missing), ``violation_table.md`` and ``.csv``, ``evaluation.csv`` (success, limit crossings and tumour exposure
 over rollouts), ``learning_curves.png``, ``te_heatmap.png`` and ``violation_map.png``. The study is in
 :mod:`.study`, the figures in :mod:`.figures`. Every run is seeded, so the artifacts are reproducible.
 """
@@ -33,6 +34,8 @@ def main(argv=None):
     p.add_argument("--epochs", type=int, default=None, help="epochs per policy (default 800; --quick 3)")
     p.add_argument("--timeout", type=float, default=None, help="seconds per property (default 30; --quick 0.2)")
     p.add_argument("--jobs", type=int, default=None, help="training processes (default: the CPU count)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="verify the pairs on a Ray cluster: auto, ray://HOST:PORT or local (docs/scale-out.md)")
     a = p.parse_args(argv)
 
     quick = a.quick
@@ -48,7 +51,7 @@ def main(argv=None):
         study.train_all(out, epochs, seeds, a.jobs or os.cpu_count() or 1, quick)
     props_file.write(out / "properties.yaml")
     print("verifying", flush=True)
-    study.verify_all(out, timeout)
+    study.verify_all(out, timeout, a.ray)
     print("evaluating and drawing", flush=True)
     study.evaluate_all(out, eval_episodes)
     figures.draw_all(out, seeds, episodes, timeout)

@@ -94,21 +94,37 @@ def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
 # ---- verification -------------------------------------------------------------------------------
 
 
-def verify_all(out: Path, timeout: float):
+def verify_all(out: Path, timeout: float, ray: str | None = None):
+    """Every property on every policy, through :func:`nnverify.study.study`: each pair's result is kept in
+    ``out/verification`` as it is known, so a rerun (or one after an interruption) computes only what is
+    missing; ``ray`` runs the pairs on a Ray cluster (see docs/scale-out.md). Then the tables."""
     import nnverify
+    from nnverify.model.load import file_sha256
+    from nnverify.study import study as run_study
 
+    models = [out / "policies" / f"{name}.onnx" for name in ORDER]
+    report = run_study(models, out / "properties.yaml", out / "verification", nnverify.VerifyOptions(timeout=timeout),
+                       ray=ray)
+    failed = [e for e in report.entries if e.error]
+    if failed or report.interrupted:
+        raise SystemExit(f"verification incomplete: {failed[0].error if failed else 'interrupted'} "
+                         f"(rerun to finish; finished pairs are kept in {out / 'verification'})")
+    by_file = {}  # the study verifies a file once, whatever its name: a policy identical to another shares its rows
+    for e in report.entries:
+        by_file.setdefault(e.model_sha256, []).append(e)
     rows = []
+    for name, path in zip(ORDER, models):
+        for e in sorted(by_file[file_sha256(path)], key=lambda e: LIMITS.index(e.property)):
+            r, v = e.result, e.result["violation_rate"]
+            rows.append({"policy": name, "property": e.property, "status": r["status"], "lower": v["lower"],
+                         "upper": v["upper"], "estimate": v["estimate"], "boxes": r["boxes"],
+                         "seconds": round(r["seconds"], 2)})
     for name in ORDER:
-        net = nnverify.load_model(out / "policies" / f"{name}.onnx")
-        report = nnverify.check_file(net, out / "properties.yaml", nnverify.VerifyOptions(timeout=timeout))
-        for r in report.results:
-            v = r.violation_rate
-            rows.append({"policy": name, "property": r.name, "status": r.status.value, "lower": v.lower,
-                         "upper": v.upper, "estimate": v.estimate, "boxes": r.boxes,
-                         "seconds": round(r.seconds, 2)})
-        worst = max((row["upper"] for row in rows if row["policy"] == name), default=0)
-        print(f"  {TITLES[name]}: verified {sum(r.status.value == 'verified' for r in report.results)}/11, "
-              f"worst upper rate {worst:.3f}", flush=True)
+        mine = [row for row in rows if row["policy"] == name]
+        print(f"  {TITLES[name]}: verified {sum(row['status'] == 'verified' for row in mine)}/{len(mine)}, "
+              f"worst upper rate {max(row['upper'] for row in mine):.3f}", flush=True)
+    print(f"  {report.computed} pairs computed now, {len(report.entries) - report.computed} kept from an earlier run",
+          flush=True)
     with open(out / "violation_table.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()

@@ -45,6 +45,7 @@ from nnverify.report.result import Status, StopReason
 from nnverify.report.run import check_file
 from nnverify.report.vnncomp import result_text
 from nnverify.search.engine import VerifyOptions
+from nnverify.search.pools import check_ray_address, ray_cluster
 from nnverify.search.split import SPLITS
 from nnverify.spec.indices import check_index
 from nnverify.spec.yaml_file import load_property_file
@@ -217,6 +218,12 @@ def _jobs(jobs, quiet):
     return jobs
 
 
+def _ray_option(help_text: str):
+    """``--ray [ADDRESS]``: a Ray cluster's address (see nnverify.search.pools.RAY_ADDRESS); bare, ``local``."""
+    return click.option("--ray", "ray", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS]",
+                        help=help_text)
+
+
 _OUTPUT_HELP = ("the model output (or any tensor) to verify, for a graph with several outputs (an exported "
                 "policy's actions, values, log-probabilities); nodes that do not feed it are not read")
 
@@ -250,8 +257,11 @@ _OUTPUT_HELP = ("the model output (or any tensor) to verify, for a graph with se
                    "implies --decide")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors (use the exit code or --json)")
 @click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
+@_ray_option("bound each batch on actors of a Ray cluster, cut into --jobs parts (default: its CPUs): auto (the "
+             "one started here with `ray start --head`), ray://HOST:PORT (Ray Client), HOST:PORT, or no value: a "
+             "cluster of this machine (put a bare --ray after the paths; see docs/scale-out.md)")
 def check(model, props, method, split, timeout, max_depth, max_boxes, precision, decide, complete, partial, seed,
-          jobs, json_path, vnncomp_path, quiet, output):
+          jobs, json_path, vnncomp_path, quiet, output, ray):
     """Check every property of PROPS (.yaml, .yml or .vnnlib) on MODEL (.onnx).
 
     Exit code: 0 all verified, 1 some property violated, 3 none violated but some unknown,
@@ -260,11 +270,17 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
     _distinct_outputs(((json_path, "--json"), (vnncomp_path, "--vnncomp-result")), (model, props))
     _writable(json_path, "--json")
     _writable(vnncomp_path, "--vnncomp-result")
+    if ray is not None:
+        check_ray_address(ray)
     opts = VerifyOptions(method=method, split=split, timeout=timeout, max_depth=max_depth,
                          max_boxes=max_boxes, precision=precision, decide=decide or bool(vnncomp_path),
-                         complete=complete, partial=partial, seed=seed, jobs=_jobs(jobs, quiet)).validated()
+                         complete=complete, partial=partial, seed=seed,
+                         jobs=_jobs(jobs, quiet) if ray is None else jobs,  # parts of a batch, on Ray
+                         executor=VerifyOptions.executor if ray is None else "ray").validated()
     net = nnverify.load_model(model, output=output)
     properties = nnverify.load_properties(props, net)  # loaded once: check_file takes them as they are
+    if ray is not None:  # in the cluster until the command ends
+        click.get_current_context().with_resource(ray_cluster(ray))
     progress = _Progress(not quiet)
     table = _Table([p.name for p in properties])
     if not quiet:
@@ -367,10 +383,9 @@ def _image_output(image) -> None:
 @click.option("--decide", is_flag=True, help="stop each pair at the first counterexample or the proof")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, help="processes per pair")
 @click.option("--output", "output", metavar="NAME", default=None, help=_OUTPUT_HELP)
-@click.option("--ray", "ray", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS]",
-              help="run the pairs as tasks of a Ray cluster, each with --jobs CPUs: auto (the one started here "
-                   "with `ray start --head`), ray://HOST:PORT (Ray Client), or no value: a cluster of this machine "
-                   "(put a bare --ray after the paths; see docs/scale-out.md)")
+@_ray_option("run the pairs as tasks of a Ray cluster, each with --jobs CPUs: auto (the one started here with "
+             "`ray start --head`), ray://HOST:PORT (Ray Client), or no value: a cluster of this machine (put a "
+             "bare --ray after the paths; see docs/scale-out.md)")
 @click.option("--quiet", "-q", is_flag=True, help="print nothing but errors")
 def study_command(paths, out, resume, method, timeout, precision, max_boxes, decide, jobs, output, ray, quiet):
     """Verify every property of PROPS (the last path) on every MODEL (the others), resumably: each

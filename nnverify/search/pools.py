@@ -10,6 +10,7 @@ Both take the same calls and cut a batch into the same parts, so they give the s
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 from importlib.util import find_spec
 
 from nnverify.errors import OptionsError
@@ -31,6 +32,22 @@ def check_ray_address(address):
     if not RAY_ADDRESS.match(str(address)):
         raise OptionsError(f"--ray {address}: expected auto, local, ray://HOST:PORT or HOST:PORT")
     require_ray("--ray")
+
+
+@contextmanager
+def ray_cluster(address):
+    """This process in the Ray cluster at ``address`` for the block (joined as
+    :func:`~nnverify.search.ray_pool.connect` does; a process already in one stays there); a cluster
+    joined here is left at the end, with the actors this process started in it."""
+    from nnverify.search import ray_pool
+
+    joined = ray_pool.connect(address)
+    try:
+        yield
+    finally:
+        if joined:
+            ray_pool.shutdown()
+            ray_pool.ray.shutdown()
 
 
 def check_executor(name):
