@@ -237,9 +237,10 @@ def evaluate_all(out: Path, episodes: int):
             w.writerow([name, episodes, f"{e['success']:.3f}", f"{e['crossings']:.2f}", f"{e['exposure']:.3f}"])
 
 
-def te_grid(path, size: int = 5, scene: SceneConfig | None = None):
+def te_grid(path, size: int = 5, scene: SceneConfig | None = None, with_success: bool = False):
     """Tumour exposure at the end of a greedy episode from each start of a size x size grid over the
-    start box's x and z (y at its middle, no jitter)."""
+    start box's x and z (y at its middle, no jitter). ``with_success`` also returns a boolean grid:
+    whether that start's episode succeeded (a truncated one ends with whatever exposure it had)."""
     import nnverify
 
     cfg = replace(scene or SceneConfig(), jitter=0.0)
@@ -251,10 +252,14 @@ def te_grid(path, size: int = 5, scene: SceneConfig | None = None):
     gx, gz = np.meshgrid(xs, zs)
     env.p[:] = np.stack([gx.ravel(), np.full(gx.size, (cfg.start_lo[1] + cfg.start_hi[1]) / 2), gz.ravel()], 1)
     te = np.full(size * size, np.nan)
+    ok = np.zeros(size * size, dtype=bool)
     for _ in range(cfg.max_steps):
         _, _, term, trunc, info = env.step(greedy(net, env.obs()))
         fresh = (term | trunc) & np.isnan(te)
         te[fresh] = info["exposure"][fresh]
+        ok[fresh] = term[fresh]
         if not np.isnan(te).any():
             break
+    if with_success:
+        return xs, zs, te.reshape(size, size), ok.reshape(size, size)
     return xs, zs, te.reshape(size, size)
