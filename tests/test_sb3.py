@@ -100,13 +100,18 @@ def test_a_policy_object_loads_as_its_decision_network(models, name, rng):
     assert np.all(lo <= y.min(axis=0) + 1e-9) and np.all(y.max(axis=0) <= hi + 1e-9)
 
 
-@pytest.mark.parametrize("name", ["ppo", "dqn", "sac"])
-def test_the_documented_onnx_export_loads_with_the_hinted_output(models, name, tmp_path, rng):
+@pytest.mark.parametrize("name,dynamo", [("ppo", False), ("dqn", False), ("sac", False), ("dqn", True)])
+def test_the_documented_onnx_export_loads_with_the_hinted_output(models, name, dynamo, tmp_path, rng):
+    """SB3's documented recipe, with either torch exporter (dynamo needs onnxscript, in the test extra).
+    torch 2.13's dynamo exporter cannot export PPO's or SAC's OnnxableSB3Policy at all (the action
+    distribution checks its arguments with a data-dependent branch), so only DQN is tried with it."""
+    if dynamo:
+        pytest.importorskip("onnxscript")
     model = models[name]
     path = tmp_path / f"{name}.onnx"
     obs = torch.zeros((1, *model.observation_space.shape))
     torch.onnx.export(OnnxableSB3Policy(model.policy), (obs,), str(path), opset_version=17, input_names=["input"],
-                      dynamo=False)
+                      dynamo=dynamo)
     graph = onnx.load(str(path)).graph
     if len(graph.output) > 1 or any(n.op_type == "ArgMax" for n in graph.node):
         with pytest.raises(ModelError) as err:  # the actions are an argmax: the error names its logits
