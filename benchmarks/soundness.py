@@ -1013,7 +1013,7 @@ def judge_margins(case, net, enet, prop, lo, hi):
 def verify_options(case, relu_only):
     rng = case.rng
     o = case.opts
-    kw = dict(method=str(rng.choice(["interval", "linear", "crown", "crown"])), timeout=o["timeout"], jobs=1,
+    kw = dict(method=str(rng.choice(["interval", "linear", "crown", "crown", "alpha"])), timeout=o["timeout"], jobs=1,
               samples=int(o["samples"]), seed=int(rng.integers(1 << 30)))
     r = rng.random()
     if r < 0.3:
