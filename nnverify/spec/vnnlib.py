@@ -10,7 +10,9 @@ brought into disjunctive normal form, each alternative split into its input box 
 constraints. Boxes that share their output constraints form one property.
 
 The ``vnnlib`` package on PyPI (1.0.x) reads only VNN-LIB 2.0; its 0.0.1 release reads these files,
-but a parser of a hundred lines is easier to keep correct and gives better messages.
+but a parser of a hundred lines is easier to keep correct and gives better messages. A 2.0 file (one with
+``(vnnlib-version ...)`` or ``(declare-network ...)``) is read through that package, an optional extra
+(``pip install 'nnverify[vnnlib]'``), by :mod:`nnverify.spec.vnnlib2`; 1.0 files never touch it.
 """
 
 from __future__ import annotations
@@ -184,7 +186,12 @@ def read_vnnlib(path, n_inputs=None, n_outputs=None) -> tuple:
     """Read a VNN-LIB file into properties (usually one). Sizes are checked when given."""
     path = Path(path)
     where = str(path)
-    commands = _parse(read_text(path), where)
+    text = read_text(path)
+    from nnverify.spec.vnnlib2 import is_vnnlib2, read_alternatives
+
+    if is_vnnlib2(text):
+        return _properties(path, read_alternatives(text, where, n_inputs, n_outputs))
+    commands = _parse(text, where)
     if not commands:
         raise PropertyError(f"{where}: the file is empty; expected (declare-const X_0 Real) ... and (assert ...)")
     vars_ = _Vars(where)
@@ -206,12 +213,16 @@ def read_vnnlib(path, n_inputs=None, n_outputs=None) -> tuple:
     if n_outputs is not None and n_y != n_outputs:
         raise PropertyError(f"{where}: declares {n_y} outputs but the model has {n_outputs}")
     alternatives = _dnf(clauses, vars_, 0, [MAX_ATOMS])
+    splits = (_alternative(alt, n_x, n_y, where) for alt in alternatives)
+    return _properties(path, [s for s in splits if s is not None])
+
+
+def _properties(path, splits):
+    """The properties of a file's non-empty alternatives ``(lo, hi, Polytope)``: boxes that share their
+    output constraints form one property."""
+    where = str(path)
     by_box = {}
-    for alt in alternatives:
-        split = _alternative(alt, n_x, n_y, where)
-        if split is None:
-            continue
-        lo, hi, poly = split
+    for lo, hi, poly in splits:
         key = (lo.tobytes(), hi.tobytes())
         entry = by_box.setdefault(key, (lo, hi, {}))
         entry[2].setdefault((poly.A.tobytes(), poly.b.tobytes(), poly.strict.tobytes()), poly)
