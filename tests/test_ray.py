@@ -210,14 +210,23 @@ def head():
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+CLIENT_SERVER_FAILED = "Starting Ray client server failed"  # raised by ray.util.client's proxier
+
+
 def test_a_study_on_a_head_node_started_with_ray_start(tmp_path, head):
     env, client = head
     local = study([MODEL], PROPS, tmp_path / "local", OPTS)
     for address in ("auto", f"ray://127.0.0.1:{client}"):
         out = tmp_path / address.replace(":", "_").replace("/", "_")
-        run = subprocess.run([sys.executable, "-m", "nnverify", "study", str(MODEL), str(PROPS), "--out", str(out),
-                              "--timeout", "10", "--jobs", "1", "--ray", address], env=env, capture_output=True,
-                             text=True, timeout=180)
+        for _ in range(3):  # Ray Client's proxy sometimes fails to start its per-client server on a busy machine
+            run = subprocess.run([sys.executable, "-m", "nnverify", "study", str(MODEL), str(PROPS), "--out", str(out),
+                                  "--timeout", "10", "--jobs", "1", "--ray", address], env=env, capture_output=True,
+                                 text=True, timeout=180)
+            if CLIENT_SERVER_FAILED not in run.stderr:
+                break
+        else:
+            pytest.skip(f"Ray Client's server did not start three times (Ray's own start-up, not nnverify): "
+                        f"{run.stderr.strip()[:200]}")
         assert run.returncode == 1 and "3 pairs, 3 computed now" in run.stdout, (address, run.stdout, run.stderr)
         assert answers(study([MODEL], PROPS, out, OPTS)) == answers(local)  # stored, and the local answers
 
