@@ -111,6 +111,23 @@ class PartedBound:
         cuts = np.linspace(0, n, parts + 1).astype(int)
         return list(zip(cuts[:-1], cuts[1:]))
 
+    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+        spans = self.spans(lower.shape[0])
+        if spans is None:
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        return self.shared(layers, lower, upper, keep, upper_needed, prior, spans)
+
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
+        """The batch bounded in the parts ``spans``, the first here (each pool's own)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def first(bound, spans, n):
+        """``bound()`` (the first part, bounded here) and what one process would take for all ``n`` boxes."""
+        t = time.perf_counter()
+        out = bound()
+        return out, (time.perf_counter() - t) * n / max(spans[0][1] - spans[0][0], 1)
+
     @staticmethod
     def prior_part(prior, a, b):
         """Rows ``a:b`` of the bounds known entering the layers (see :mod:`nnverify.bounds.prior`)."""
@@ -137,20 +154,14 @@ class ParallelBound(PartedBound):
         self.fn, self.jobs, self.min_part = fn, jobs, min_part
         self.losses = 0
 
-    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
-        n = lower.shape[0]
-        spans = self.spans(n)
-        if spans is None:
-            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
-        parts = len(spans)
-
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
         def part(a, b):
             kw = {"keep": keep, "upper_needed": upper_needed, "prior": self.prior_part(prior, a, b)}
             return (layers, lower[a:b], upper[a:b]), kw
 
         t0 = time.perf_counter()
         try:
-            pool = _get_pool(parts - 1)
+            pool = _get_pool(len(spans) - 1)
             with warnings.catch_warnings():  # workers are forked here, on first use; see _FORK_WARNING
                 warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
                 futures = [pool.submit(self.fn, *args, **kw) for args, kw in (part(a, b) for a, b in spans[1:])]
@@ -159,9 +170,8 @@ class ParallelBound(PartedBound):
             self.losses = 3  # and do not try again in this search
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
         args, kw = part(*spans[0])
-        t1 = time.perf_counter()
-        results = [self.fn(*args, **kw)]
-        alone = (time.perf_counter() - t1) * n / max(spans[0][1] - spans[0][0], 1)  # one process, estimated
+        here, alone = self.first(lambda: self.fn(*args, **kw), spans, lower.shape[0])
+        results = [here]
         for span, future in zip(spans[1:], futures):
             try:
                 results.append(future.result())

@@ -153,28 +153,20 @@ class RayBound(PartedBound):
         self.token = uuid.uuid4().hex
         self.layers, self.ref = None, None
 
-    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
-        n = lower.shape[0]
-        spans = self.spans(n)
-        if spans is None:
-            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
-        parts = len(spans)
-
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
         def part(a, b):
             return lower[a:b], upper[a:b], keep, upper_needed, self.prior_part(prior, a, b)
 
         t0 = time.perf_counter()
         try:
-            members = self._ready(layers, parts - 1)
+            members = self._ready(layers, len(spans) - 1)
             refs = [m.actor.bound.remote(self.token, *part(a, b)) for m, (a, b) in zip(members, spans[1:])]
         except RayError:  # no cluster to send to: this search stays here
             self.losses = 3
             return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
         try:
-            t1 = time.perf_counter()
-            results = [self._here(layers, part(*spans[0]))]
-            alone = (time.perf_counter() - t1) * n / max(spans[0][1] - spans[0][0], 1)  # one process, estimated
-            results += self._collect(layers, refs, members, spans[1:], part)
+            here, alone = self.first(lambda: self._here(layers, part(*spans[0])), spans, lower.shape[0])
+            results = [here, *self._collect(layers, refs, members, spans[1:], part)]
         except KeyboardInterrupt:
             for ref in refs:
                 try:
