@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import shutil
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -107,8 +108,9 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
                        ray=ray)
     failed = [e for e in report.entries if e.error]
     if failed or report.interrupted:
-        raise SystemExit(f"verification incomplete: {failed[0].error if failed else 'interrupted'} "
-                         f"(rerun to finish; finished pairs are kept in {out / 'verification'})")
+        print(f"error: verification incomplete: {failed[0].error if failed else 'interrupted'} "
+              f"(rerun to finish; finished pairs are kept in {out / 'verification'})", file=sys.stderr)
+        raise SystemExit(2)  # as nnverify's own commands: 1 would read as a confirmed violation
     by_file = {}  # the study verifies a file once, whatever its name: a policy identical to another shares its rows
     for e in report.entries:
         by_file.setdefault(e.model_sha256, []).append(e)
