@@ -78,3 +78,22 @@ def test_check_with_a_bad_cluster_address_or_without_ray_is_one_line_and_exit_2(
     r = CliRunner().invoke(main, ["check", str(MODEL), str(PROPS), "--ray"])  # bare: local
     assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
     assert r.output.startswith("error: --ray needs Ray, which is not installed")
+
+
+ONE_PROCESS = f"""
+import sys
+from nnverify.cli.main import main
+try:
+    main(["check", {str(DATA / "test_small.onnx")!r}, {str(DATA / "test_small.vnnlib")!r}, "--jobs", "1", "--quiet"])
+except SystemExit:
+    pass
+late = [m for m in ("multiprocessing", "concurrent.futures", "yaml", "numpy.ma") if m in sys.modules]
+assert not late, f"imported by a one-process check of a VNN-LIB file: {{late}}"
+"""
+
+
+def test_a_one_process_check_imports_no_pool_and_no_yaml():
+    """The start-up of one `nnverify check` per instance (as VNN-COMP runs it): the fork pool's modules
+    and the YAML reader are imported when they are used, not before."""
+    run = subprocess.run([sys.executable, "-c", ONE_PROCESS], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr

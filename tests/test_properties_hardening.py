@@ -283,7 +283,7 @@ def test_yaml_without_libyaml(tmp_path, monkeypatch):
 
     import nnverify.spec.yaml_reader as reader
 
-    monkeypatch.setattr(reader, "_Parser", yaml.BaseLoader)  # PyYAML's pure-Python parser
+    monkeypatch.setattr(reader, "_parser", lambda: yaml.BaseLoader)  # PyYAML's pure-Python parser
     (p,) = read_yaml(write(tmp_path, "[{name: a, inputs: [[.5, 1e3]], output: {argmax: 0}}]"), 1, 2)
     assert p.domain[0].upper[0] == 1000.0
     fails(write(tmp_path, f"[{{name: a, inputs: [[0, 1]], output: {DEEP_ALL}}}]"), "nested more than 64 levels")

@@ -13,6 +13,7 @@ attributes the loader does not read, training-mode nodes, constants computed wit
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -314,20 +315,20 @@ class _Chain:
         if unknown:
             read = ", ".join(sorted(known)) or "none"
             self.fail(node, f"attribute {unknown[0]!r} is not supported (nnverify reads: {read})")
-        try:
-            schema = onnx.get_schema(node.op_type, self.opset)
-        except onnx.SchemaError:
+        schema = _schema(node.op_type, self.opset)
+        if schema is None:
             self.fail(node, f"is not an operator of opset {self.opset}")
-        if not schema.min_input <= len(node.input) <= schema.max_input:
-            self.fail(node, f"has {len(node.input)} inputs; at opset {self.opset} it takes {schema.min_input} "
-                            f"to {schema.max_input}")
+        min_input, max_input, attributes = schema
+        if not min_input <= len(node.input) <= max_input:
+            self.fail(node, f"has {len(node.input)} inputs; at opset {self.opset} it takes {min_input} "
+                            f"to {max_input}")
         for a in node.attribute:
-            declared = schema.attributes.get(a.name)
+            declared = attributes.get(a.name)
             if declared is None:
                 self.fail(node, f"attribute {a.name!r} is not defined for {node.op_type} at opset {self.opset}")
-            if int(declared.type) != a.type:
+            if declared[0] != a.type:
                 got = onnx.AttributeProto.AttributeType.Name(a.type)
-                self.fail(node, f"attribute {a.name!r} is a {got}, {node.op_type} expects a {declared.type.name}")
+                self.fail(node, f"attribute {a.name!r} is a {got}, {node.op_type} expects a {declared[1]}")
         try:
             return {a.name: onnx.attribute_value(a) for a in node.attribute}
         except ValueError as e:  # a reference to a function's attribute, an unknown attribute type
@@ -376,6 +377,19 @@ class _Chain:
             self.fail(node, f"constant of shape {list(c.shape)} does not broadcast to {self.shape}")
         self.shape = out
         return np.broadcast_to(c, out).reshape(-1)
+
+
+@lru_cache(maxsize=None)
+def _schema(op_type: str, opset: int):
+    """``(min_input, max_input, {attribute: (type number, type name)})`` of an operator at an opset, or
+    None when the opset does not define it (looked up once: a lookup costs about a millisecond)."""
+    onnx = api()
+    try:
+        schema = onnx.get_schema(op_type, opset)
+    except onnx.SchemaError:
+        return None
+    return (schema.min_input, schema.max_input,
+            {name: (int(a.type), a.type.name) for name, a in schema.attributes.items()})
 
 
 def _evaluate(node, feeds, opset) -> list:

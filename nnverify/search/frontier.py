@@ -33,7 +33,7 @@ class Frontier:
             extra = np.empty((lower.shape[0], 0))
         depth = np.broadcast_to(np.asarray(depth), (lower.shape[0],))
         key = depth if key is None else np.broadcast_to(np.asarray(key), (lower.shape[0],))
-        for k in np.unique(key):
+        for k in _distinct(key):
             m = key == k
             chunk = (lower, upper, depth, extra) if m.all() else (lower[m], upper[m], depth[m], extra[m])
             self.buckets.setdefault(int(k), []).append(chunk)
@@ -69,3 +69,12 @@ class Frontier:
             return empty + ((np.empty((0, self.extra)),) if extra else ())
         out = np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
         return out + ((np.concatenate([c[3] for c in chunks]),) if extra else ())
+
+
+def _distinct(keys):
+    """The distinct values of ``keys``, ascending (np.unique without its first-call cost: it imports
+    numpy.ma, a sixtieth of a second of a one-process run)."""
+    if keys.size == 0:
+        return keys
+    s = np.sort(keys)
+    return s[np.concatenate([[True], s[1:] != s[:-1]])]

@@ -20,16 +20,12 @@ processes with a BLAS thread pool each on two cores are slower than one process.
 from __future__ import annotations
 
 import atexit
-import ctypes
-import multiprocessing
 import os
 import signal
 import sys
 import threading
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import nullcontext
 
 import numpy as np
@@ -46,8 +42,11 @@ _FORK_WARNING = r".*multi-threaded, use of fork\(\) may lead to deadlocks.*"
 
 def default_jobs() -> int:
     """The cores this process may run on, on Linux; 1 elsewhere (see the module docstring), and in a
-    daemonic process (a ``multiprocessing.Pool`` worker), which may not start processes of its own."""
-    if not sys.platform.startswith("linux") or multiprocessing.current_process().daemon:
+    daemonic process (a ``multiprocessing.Pool`` worker), which may not start processes of its own.
+    (A process that has not imported multiprocessing is none of its workers: the check does not
+    import it, which a one-process run never needs.)"""
+    mp = sys.modules.get("multiprocessing")
+    if not sys.platform.startswith("linux") or (mp is not None and mp.current_process().daemon):
         return 1
     return max(len(os.sched_getaffinity(0)), 1)
 
@@ -60,6 +59,8 @@ def _init_worker(parent: int, watch_parent: bool):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if watch_parent and sys.platform.startswith("linux"):
+        import ctypes
+
         try:
             ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):  # pragma: no cover - no prctl
@@ -72,6 +73,9 @@ def _init_worker(parent: int, watch_parent: bool):
 def _get_pool(workers: int):
     global _pool, _pool_workers
     if _pool is None or _pool_workers < workers:
+        import multiprocessing  # here: a search that one process finishes never imports them
+        from concurrent.futures import ProcessPoolExecutor
+
         shutdown()
         ctx = multiprocessing.get_context("fork")
         # the workers are forked by this thread, at the first submit, which follows at once
@@ -158,6 +162,8 @@ class ParallelBound(PartedBound):
         def part(a, b):
             kw = {"keep": keep, "upper_needed": upper_needed, "prior": self.prior_part(prior, a, b)}
             return (layers, lower[a:b], upper[a:b]), kw
+
+        from concurrent.futures.process import BrokenProcessPool
 
         t0 = time.perf_counter()
         try:

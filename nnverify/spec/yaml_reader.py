@@ -13,8 +13,6 @@ import math
 import re
 from pathlib import Path
 
-import yaml
-
 from nnverify.errors import PropertyError
 
 MAX_FILE_BYTES = 64 << 20  #: property files (YAML and VNN-LIB) larger than this are refused
@@ -93,7 +91,6 @@ _WORDS = {**dict.fromkeys(("true", "True", "TRUE"), True), **dict.fromkeys(("fal
           **dict.fromkeys((".nan", ".NaN", ".NAN"), math.nan)}
 _TAG = "tag:yaml.org,2002:"
 _KEY, _MERGE = object(), object()  # a mapping waiting for its next key; the key <<
-_Parser = getattr(yaml, "CBaseLoader", yaml.BaseLoader)
 
 
 def _plain(v):
@@ -124,11 +121,20 @@ def _scalar(ev, where):
                         f"(on {show(ev.value)})")
 
 
+def _parser():
+    """PyYAML's event parser: libyaml's when present."""
+    import yaml
+
+    return getattr(yaml, "CBaseLoader", yaml.BaseLoader)
+
+
 def load_yaml(path):
     """The YAML document of a file (None when empty), built as described above."""
+    import yaml  # here, not at the top: a run on VNN-LIB files never pays for it
+
     text = read_text(path)
     try:
-        return _build(_Parser(text).get_event, path)
+        return _build(_parser()(text).get_event, path)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f":{mark.line + 1}" if mark else ""
@@ -136,6 +142,8 @@ def load_yaml(path):
 
 
 def _build(next_event, path):
+    import yaml
+
     anchors, open_anchors = {}, set()
     stack = []  # [list] or [mapping, pending key or _KEY, its merge sources, explicit keys]
     root, documents, merged = None, 0, 0
