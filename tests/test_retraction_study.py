@@ -54,20 +54,25 @@ def test_reproduce_quick_produces_every_file(tmp_path, capsys):
     out = tmp_path / "study"
     reproduce.main(["--quick", "--out", str(out), "--jobs", "2"])
     for name in ("properties.yaml", "violation_table.md", "violation_table.csv", "paper_comparison.csv", "evaluation.csv",
-                 "learning_curves.png", "te_heatmap.png", "violation_map.png"):
+                 "learning_curves.png", "te_heatmap.png", "violation_map.png", "seeds.csv"):
         assert (out / name).stat().st_size > 0, name
     for name in study.ORDER:
         assert (out / "policies" / f"{name}.onnx").exists()
     with open(out / "violation_table.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 6 * 11
+    assert len(rows) == len(study.ORDER) * 11
     assert all(0 <= float(r["lower"]) <= float(r["upper"]) <= 1 for r in rows)
     table = (out / "violation_table.md").read_text()
     assert "Safe-PPO" in table and "Primitive Safe-PPO" in table and "overall" in table
     assert "(24.4; " in table  # the paper's Safe-PPO T1L beside ours
+    assert "| Verified Safe-PPO |" in table.splitlines()[2]  # the seventh column, which has no paper value
     with open(out / "paper_comparison.csv") as f:
         cmp = list(csv.DictReader(f))
-    assert len(cmp) == 6 * (11 + 4)  # every entry of Table II, its three group averages and the overall
+    assert len(cmp) == len(study.ORDER) * (11 + 4)  # every entry of Table II, its group averages and the overall
+    assert all(r["paper"] == "" for r in cmp if r["policy"] == "verified_ppo")
+    with open(out / "seeds.csv") as f:
+        seeds = list(csv.DictReader(f))
+    assert {(r["policy"], int(r["seed"])) for r in seeds} == {(n, k) for n in study.SEEDED for k in (0, 1)}
     # the verification is an nnverify study: its results are kept, and a rerun computes nothing again
     assert (out / "verification" / "summary.csv").stat().st_size > 0
     capsys.readouterr()

@@ -34,7 +34,7 @@ class Args:
     hidden: tuple[int, ...] = (64, 64)
     """hidden layer widths of the actor (ReLU) and of the separate critic"""
     learning_rate: float = 3e-4
-    """Adam step size, annealed linearly to 0"""
+    """Adam step size, annealed linearly to 0 (the guided steps of ``verified`` keep it constant)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.95
@@ -57,6 +57,24 @@ class Args:
     """fraction of the epochs after which a checkpoint of the actor is kept (Primitive Safe-PPO)"""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """the scene geometry"""
+    verified: bool = False
+    """verification-guided training (not in the paper; see guided.py): after each PPO update, a hinge on
+    the unsafe move's margin at states of the property boxes and at nnverify's counterexamples, with
+    distillation on the visited states"""
+    verified_samples: int = 256
+    """states sampled from each property box per guided step"""
+    verified_margin: float = 0.25
+    """the hinge pushes the unsafe move's logit this far below the best other move of its axis"""
+    verified_weight: float = 1.0
+    """weight of the hinge"""
+    verified_distill: float = 4.0
+    """weight of the distillation (KL from the actor's distribution after the PPO update)"""
+    verified_steps: int = 4
+    """guided gradient steps after each PPO update"""
+    verified_every: int = 100
+    """epochs between nnverify's searches for counterexamples (0: never)"""
+    verified_boxes: int = 2000
+    """boxes per property of each such search (a budget in boxes, not seconds: the run is reproducible)"""
 
     @property
     def steps_per_epoch(self) -> int:
@@ -190,6 +208,11 @@ def train(args: Args, log=None):
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     obs = env.reset(seed=args.seed)
     curve, checkpoint, t0, recent, running = [], None, time.time(), [], None
+    guide = None
+    if args.verified:
+        from .guided import Guide
+
+        guide = Guide(agent.actor, args, args.seed)
     for epoch in range(args.epochs):
         optimizer.param_groups[0]["lr"] = args.learning_rate * (1 - epoch / args.epochs)
         batch, obs, episodes, running = rollout(env, agent, obs, args.steps_per_env, args.reward_scale,
@@ -197,6 +220,11 @@ def train(args: Args, log=None):
         batch["advantages"], batch["returns"] = compute_gae(batch["rewards"], batch["values"], batch["dones"],
                                                             batch["next_value"], args.gamma, args.gae_lambda)
         stats = ppo_update(agent, optimizer, batch, args, rng)
+        if guide is not None:
+            if args.verified_every and (epoch + 1) % args.verified_every == 0:
+                guide.search()
+            stats.update(guide.step(batch["obs"], args.learning_rate))  # not annealed: the boxes stay clean to the end
+            stats["verified/counterexamples"] = guide.found
         recent = (recent + episodes)[-100:] if episodes else recent
         row = {"epoch": epoch + 1, "charts/steps": (epoch + 1) * args.steps_per_epoch,
                "charts/episodes": len(episodes),

@@ -1,14 +1,16 @@
-"""Reproduce the retraction study: train the six policies, verify them, draw the figures.
+"""Reproduce the retraction study: train the six policies of the paper and a seventh, Verified Safe-PPO
+(verification-guided training, beyond the paper), verify them, draw the figures.
 
     python -m examples.retraction.reproduce            # everything, into examples/retraction/results/
     python -m examples.retraction.reproduce --quick --out /tmp/study   # a seconds-long smoke run
     python -m examples.retraction.reproduce --skip-training            # re-verify the committed policies
 
-Run it from the repository root. Writes into the output folder: ``policies/<name>.onnx`` (the six
+Run it from the repository root. Writes into the output folder: ``policies/<name>.onnx`` (the seven
 policies), ``runs/<name>/seed<k>/`` (each training run: ONNX, checkpoint, curve), ``properties.yaml``,
-``verification/`` (each (policy, property) result as it is known, and its summary: a rerun verifies
-only what is missing), ``violation_table.md`` and ``.csv``, ``evaluation.csv`` (success, limit crossings and tumour exposure
-over rollouts), ``learning_curves.png``, ``te_heatmap.png`` and ``violation_map.png``. The study is in
+``verification/`` (each (policy, property) result as it is known, and its summary: a rerun verifies only
+what is missing), ``violation_table.md`` and ``.csv``, ``evaluation.csv`` (success, limit crossings and
+tumour exposure over rollouts), ``seeds.csv`` (each seed of the policies trained on four: rates and
+success), ``learning_curves.png``, ``te_heatmap.png`` and ``violation_map.png``. The study is in
 :mod:`.study`, the figures in :mod:`.figures`. Every run is seeded, so the artifacts are reproducible.
 """
 
@@ -54,6 +56,8 @@ def main(argv=None):
     study.verify_all(out, timeout, a.ray)
     print("evaluating and drawing", flush=True)
     study.evaluate_all(out, eval_episodes)
+    print("every seed of Safe-PPO, Unsafe-PPO and Verified Safe-PPO", flush=True)
+    study.seeds_table(out, timeout, eval_episodes, seeds, ray=a.ray)
     figures.draw_all(out, seeds, episodes, timeout)
     print(f"done in {time.time() - t0:.0f} s: {out}")
 

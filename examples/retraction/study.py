@@ -1,9 +1,11 @@
-"""The retraction study: train the six policies of the paper's ablation, verify them, roll them out.
+"""The retraction study: train the six policies of the paper's ablation and Verified Safe-PPO (a seventh,
+beyond the paper: Safe-PPO trained with nnverify in the loop, :mod:`.guided`), verify them, roll them out.
 
 Run by ``python -m examples.retraction.reproduce`` (with the figures of :mod:`.figures`). Writes into
 the output folder ``runs/<name>/seed<k>/`` (each training run: ONNX, checkpoint, curve),
-``policies/<name>.onnx`` (the six policies), ``violation_table.csv`` and ``.md`` and ``evaluation.csv``
-(success, limit crossings and tumour exposure over greedy rollouts). Every run is seeded.
+``policies/<name>.onnx`` (the seven policies), ``violation_table.csv`` and ``.md``, ``evaluation.csv``
+(success, limit crossings and tumour exposure over greedy rollouts) and ``seeds.csv`` (each seed of the
+policies trained on four). Every run is seeded, and nothing in training depends on the machine's speed.
 """
 
 from __future__ import annotations
@@ -29,10 +31,13 @@ POLICIES = {
     "policy4": ("T1L", "T1R", "T2L"),
     "policy5": ("T3L", "T3R", "T4R"),
     "policy6": ("T4L", "T5L", "T5R", "T6L", "T6R"),
+    "verified_ppo": LIMITS,  # not the paper's: Safe-PPO trained with verification in the loop (guided.py)
 }
+GUIDED = ("verified_ppo",)  #: trained with ``Args.verified`` (a seventh column, beyond the paper's Table II)
+SEEDED = ("safe_ppo", "unsafe_ppo", "verified_ppo")  #: trained on every seed of CURVE_SEEDS, the others on the first
 TITLES = {"safe_ppo": "Safe-PPO", "primitive_safe_ppo": "Primitive Safe-PPO", "unsafe_ppo": "Unsafe-PPO",
-          "policy4": "Policy4", "policy5": "Policy5", "policy6": "Policy6"}
-ORDER = ("safe_ppo", "primitive_safe_ppo", "unsafe_ppo", "policy4", "policy5", "policy6")
+          "policy4": "Policy4", "policy5": "Policy5", "policy6": "Policy6", "verified_ppo": "Verified Safe-PPO"}
+ORDER = ("safe_ppo", "primitive_safe_ppo", "unsafe_ppo", "policy4", "policy5", "policy6", "verified_ppo")
 #: the limits penalised by Policy4, Policy5 and Policy6 (the paper's Table I)
 POLICY_SETS = (("T1L", "T1R", "T2L"), ("T3L", "T3R", "T4R"), ("T4L", "T5L", "T5R", "T6L", "T6R"))
 #: the groups the paper's Table II averages over (recomputed from its rows: its labels read Θ1L–Θ2L,
@@ -70,7 +75,7 @@ def _train_one(job):
     name, seed, epochs, out, quick = job
     from .train import run
 
-    args = replace(Args(), seed=seed, epochs=epochs, penalised=POLICIES[name])
+    args = replace(Args(), seed=seed, epochs=epochs, penalised=POLICIES[name], verified=name in GUIDED)
     if quick:
         args = replace(args, num_envs=4, steps_per_env=50, update_epochs=2)
     t0 = time.time()
@@ -80,7 +85,7 @@ def _train_one(job):
 
 def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
     work = [(name, seed, epochs, str(out / "runs" / name / f"seed{seed}"), quick)
-            for name in POLICIES for seed in (seeds if name in ("safe_ppo", "unsafe_ppo") else seeds[:1])]
+            for name in POLICIES for seed in (seeds if name in SEEDED else seeds[:1])]
     print(f"training {len(work)} runs of {epochs} epochs on {jobs} processes", flush=True)
     with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
         for name, seed, seconds in pool.map(_train_one, work):
@@ -95,6 +100,16 @@ def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
 # ---- verification -------------------------------------------------------------------------------
 
 
+def present(out: Path) -> list:
+    """The policy files of ``ORDER`` in ``out/policies``; a study folder older than Verified Safe-PPO has
+    the paper's six only (said once)."""
+    paths = [out / "policies" / f"{name}.onnx" for name in ORDER]
+    if not paths[-1].exists() and all(p.exists() for p in paths[:-1]):
+        print(f"  note: no {paths[-1].name} in {out / 'policies'}: the paper's six policies only", flush=True)
+        return paths[:-1]
+    return paths
+
+
 def verify_all(out: Path, timeout: float, ray: str | None = None):
     """Every property on every policy, through :func:`nnverify.study.study`: each pair's result is kept in
     ``out/verification`` as it is known, so a rerun (or one after an interruption) computes only what is
@@ -103,7 +118,7 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
     from nnverify.model.load import file_sha256
     from nnverify.study import study as run_study
 
-    models = [out / "policies" / f"{name}.onnx" for name in ORDER]
+    models = present(out)
     report = run_study(models, out / "properties.yaml", out / "verification", nnverify.VerifyOptions(timeout=timeout),
                        ray=ray)
     failed = [e for e in report.entries if e.error]
@@ -115,13 +130,13 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
     for e in report.entries:
         by_file.setdefault(e.model_sha256, []).append(e)
     rows = []
-    for name, path in zip(ORDER, models):
+    for name, path in zip(ORDER, models):  # (present() keeps ORDER's order)
         for e in sorted(by_file[file_sha256(path)], key=lambda e: LIMITS.index(e.property)):
             r, v = e.result, e.result["violation_rate"]
             rows.append({"policy": name, "property": e.property, "status": r["status"], "lower": v["lower"],
                          "upper": v["upper"], "estimate": v["estimate"], "boxes": r["boxes"],
                          "seconds": round(r["seconds"], 2)})
-    for name in ORDER:
+    for name in ORDER[:len(models)]:
         mine = [row for row in rows if row["policy"] == name]
         print(f"  {TITLES[name]}: verified {sum(row['status'] == 'verified' for row in mine)}/{len(mine)}, "
               f"worst upper rate {max(row['upper'] for row in mine):.3f}", flush=True)
@@ -140,13 +155,64 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
     return rows
 
 
+def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, names=SEEDED, ray: str | None = None):
+    """``seeds.csv``: for each policy trained on every seed (``SEEDED``), each seed's final policy verified
+    on the 11 properties (an nnverify study in ``out/verification``, as :func:`verify_all`, whose pairs
+    are not recomputed; the study's summary then lists the table's policies and these) and rolled out
+    (``episodes`` greedy episodes): the mean and the largest upper bound of its violation rates, how
+    many properties are proved at 0, the largest gap left, and its success and crossings. The table's
+    columns are the first seed's policies; this is the spread. A seed's run that is missing is named
+    and left out."""
+    import nnverify
+    from nnverify.study import study as run_study
+
+    jobs = [(name, seed, out / "runs" / name / f"seed{seed}" / "policy.onnx") for name in names for seed in seeds]
+    missing = [str(j[2]) for j in jobs if not j[2].exists()]
+    if missing:
+        print(f"  not in seeds.csv (no such run): {', '.join(missing)}", flush=True)
+    jobs = [j for j in jobs if j[2].exists()]
+    if not jobs:
+        return []
+    report = run_study([*present(out), *(j[2] for j in jobs)], out / "properties.yaml", out / "verification",
+                       nnverify.VerifyOptions(timeout=timeout), ray=ray)
+    failed = [e for e in report.entries if e.error]
+    if failed or report.interrupted:
+        print(f"error: verification incomplete: {failed[0].error if failed else 'interrupted'}", file=sys.stderr)
+        raise SystemExit(2)
+    from nnverify.model.load import file_sha256
+
+    by_file = {}
+    for e in report.entries:
+        by_file.setdefault(e.model_sha256, {})[e.property] = e.result["violation_rate"]
+    rows = []
+    for name, seed, path in jobs:
+        rates = by_file[file_sha256(path)]
+        ev = evaluate(path, episodes)
+        uppers = [rates[p]["upper"] for p in LIMITS]
+        rows.append({"policy": name, "seed": seed, "mean_upper": round(float(np.mean(uppers)), 6),
+                     "max_upper": round(max(uppers), 6),
+                     "proved_zero": sum(rates[p]["upper"] == 0 for p in LIMITS),
+                     "max_gap": round(max(rates[p]["upper"] - rates[p]["lower"] for p in LIMITS), 6),
+                     "success": round(ev["success"], 3), "crossings_per_episode": round(ev["crossings"], 2)})
+        print(f"  {TITLES[name]} seed {seed}: mean upper {rows[-1]['mean_upper']:.4f}, max upper "
+              f"{rows[-1]['max_upper']:.4f}, success {rows[-1]['success']:.3f}", flush=True)
+    with open(out / "seeds.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
 def _pct(lo, hi):
     a, b = f"{100 * lo:.1f}", f"{100 * hi:.1f}"
     return f"{100 * (lo + hi) / 2:.1f}" if hi - lo < 5e-4 or a == b else f"{a}–{b}"
 
 
-def paper(name, row) -> float:
-    """The paper's Table II value (per cent) for policy ``name`` and a property or average ``row``."""
+def paper(name, row) -> float | None:
+    """The paper's Table II value (per cent) for policy ``name`` and a property or average ``row``; None
+    for a policy the paper does not have (Verified Safe-PPO)."""
+    if name not in PAPER_ORDER:
+        return None
     values = PAPER_RATES.get(row) or PAPER_AVERAGES[row]
     return values[PAPER_ORDER.index(name)]
 
@@ -158,16 +224,25 @@ def comparison(rows):
     by = {(r["policy"], r["property"]): r for r in rows}
     out = []
     groups = {"group 1": PAPER_GROUPS[0], "group 2": PAPER_GROUPS[1], "group 3": PAPER_GROUPS[2], "overall": LIMITS}
-    for name in ORDER:
+    for name in _named(rows):
         for row in (*LIMITS, *groups):
             members = groups.get(row, (row,))
             lo = 100 * float(np.mean([by[(name, p)]["lower"] for p in members]))
             hi = 100 * float(np.mean([by[(name, p)]["upper"] for p in members]))
             ref = paper(name, row)
-            diff = 0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref)
+            if ref is None:
+                diff = None
+            else:
+                diff = round(0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref), 2)
             out.append({"policy": name, "row": row, "lower": round(lo, 3), "upper": round(hi, 3), "paper": ref,
-                        "difference": round(diff, 2)})
+                        "difference": diff})
     return out
+
+
+def _named(rows) -> tuple:
+    """The policies of ``rows``, in ORDER."""
+    have = {r["policy"] for r in rows}
+    return tuple(n for n in ORDER if n in have)
 
 
 def table_markdown(rows, timeout) -> str:
@@ -175,23 +250,27 @@ def table_markdown(rows, timeout) -> str:
     and the overall average; a column per policy), each cell ours, then the paper's value and the
     difference from it to our bracket."""
     cmp = {(c["policy"], c["row"]): c for c in comparison(rows)}
-    head = ["property", *(TITLES[n] for n in PAPER_ORDER)]
+    named = _named(rows)
+    columns = tuple(dict.fromkeys(n for n in PAPER_ORDER + ORDER if n in named))  # the paper's order, then ours
+    head = ["property", *(TITLES[n] for n in columns)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in (*LIMITS, "group 1", "group 2", "group 3", "overall"):
         label = {"group 1": "avg {T1L, T1R, T2L}", "group 2": "avg {T3L, T3R}",
                  "group 3": "avg {T4L … T6R}"}.get(row, row)
         cells = [label]
-        for name in PAPER_ORDER:
+        for name in columns:
             c = cmp[(name, row)]
             d = c["difference"]
-            cells.append(f"{_pct(c['lower'] / 100, c['upper'] / 100)} ({c['paper']:g}; "
-                         f"{'=' if d == 0 else f'{d:+.1f}'})")
+            ours = _pct(c["lower"] / 100, c["upper"] / 100)
+            cells.append(ours if c["paper"] is None else f"{ours} ({c['paper']:g}; {'=' if d == 0 else f'{d:+.1f}'})")
         lines.append("| " + " | ".join(cells) + " |")
     return ("Violation rate (% of the property's input box where the policy chooses the unsafe move): ours, "
             f"the sound lower–upper bounds of `nnverify check` ({timeout:g} s budget per property; one number "
             "where they agree to 0.05 %), then in brackets the paper's Table II value and the difference from "
             "it to our bracket ('=' where the paper's value lies inside it, within 0.05). The group rows "
-            "average over the groups the paper's own averages are over (not the Policy sets of its Table I).\n\n"
+            "average over the groups the paper's own averages are over (not the Policy sets of its Table I). "
+            "Verified Safe-PPO is not the paper's: Safe-PPO trained with nnverify in the loop "
+            "(`train.py --verified`, examples/retraction/guided.py); it has no paper value.\n\n"
             + "\n".join(lines) + "\n")
 
 
@@ -234,8 +313,8 @@ def evaluate_all(out: Path, episodes: int):
     with open(out / "evaluation.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "episodes", "success", "crossings_per_episode", "mean_te"])
-        for name in ORDER:
-            e = evaluate(out / "policies" / f"{name}.onnx", episodes)
+        for name, path in zip(ORDER, present(out)):
+            e = evaluate(path, episodes)
             w.writerow([name, episodes, f"{e['success']:.3f}", f"{e['crossings']:.2f}", f"{e['exposure']:.3f}"])
 
 

@@ -3,6 +3,7 @@
     python -m examples.retraction.train --penalised all --seed 0 --out runs/safe
     python -m examples.retraction.train --penalised none --seed 0 --out runs/unsafe
     python -m examples.retraction.train --penalised T1L,T1R,T2L --out runs/policy4
+    python -m examples.retraction.train --penalised all --verified --out runs/verified   # guided.py: beyond the paper
     python -m examples.retraction.train --help    # every field of ppo.Args is an option
 
 Run it from the repository root. Writes ``policy.onnx`` (the actor: 8 scaled observations in, 9 logits
