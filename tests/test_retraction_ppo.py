@@ -51,6 +51,42 @@ def test_agent_outputs_nine_logits_and_one_action_per_axis():
     assert torch.allclose(ent, torch.full((5,), 3 * np.log(3), dtype=ent.dtype), atol=0.05)  # near-uniform
 
 
+def test_the_tanh_head_is_the_released_shape_and_thresholds_its_actions():
+    agent = Agent((128, 128), head="tanh")
+    sizes = [m.out_features for m in agent.actor if isinstance(m, torch.nn.Linear)]
+    assert sizes == [128, 128, 3] and isinstance(agent.actor[-1], torch.nn.Tanh)
+    obs = torch.zeros(5, 8)
+    a, logp, ent, v = agent.act(obs)
+    assert a.shape == (5, 3) and a.dtype == torch.float32
+    assert logp.shape == ent.shape == v.shape == (5,)
+    moves = agent.moves(torch.tensor([[-0.31, -0.3, 0.0], [0.3, 0.31, 2.0]]))
+    assert moves.tolist() == [[0, 1, 1], [1, 2, 2]]  # - below -0.3, + above 0.3, else stay
+    with pytest.raises(ValueError, match="head"):
+        Agent(head="softmax")
+
+
+def test_a_tanh_actor_exports_and_its_properties_fold_the_tanh(tmp_path):
+    import nnverify
+    from examples.retraction import properties as props_file
+    from examples.retraction.train import export_actor
+
+    agent = Agent((16, 16), head="tanh")
+    with torch.no_grad():  # x always at -0.5 (moves -x), y at 0 (stays), z at 0.5 (moves +z)
+        agent.actor[-2].weight.zero_()
+        agent.actor[-2].bias.copy_(torch.atanh(torch.tensor([-0.5, 0.0, 0.5])))
+    export_actor(agent.actor, tmp_path / "a.onnx")
+    net = nnverify.load_model(tmp_path / "a.onnx")
+    assert np.allclose(net(np.zeros((1, 8))), [[-0.5, 0.0, 0.5]], atol=1e-6)
+    report = nnverify.check_file(net, props_file.write(tmp_path / "p.yaml", head="tanh"),
+                                 nnverify.VerifyOptions(timeout=5, jobs=1))
+    rates = {r.name: (r.status.value, r.violation_rate.upper, r.folded) for r in report.results}
+    # lower x limits (T1L, T4L): -x is chosen everywhere; lower y: never; upper z (T3R, T6R): +z everywhere
+    assert rates["T1L"][:2] == rates["T4L"][:2] == ("violated", 1.0)
+    assert rates["T3R"][:2] == rates["T6R"][:2] == ("violated", 1.0)
+    assert rates["T2L"][:2] == rates["T1R"][:2] == ("verified", 0.0)
+    assert all(f == "Tanh" for _, _, f in rates.values())  # decided on the pre-activations, exactly
+
+
 def test_a_short_training_run_improves_the_return():
     # an easy scene: start a few mm from the fat, lift it 8 mm, short episodes, no limits in the way
     scene = replace(SceneConfig(), start_lo=(-36.0, 2.0, -3.0), start_hi=(-32.0, 5.0, 3.0), p_tumour=(-30.0, 0.0, 0.0),

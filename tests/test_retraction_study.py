@@ -110,3 +110,17 @@ def test_committed_table_matches_a_fresh_check_of_one_policy():
         row = rows[("unsafe_ppo", r.name)]
         assert r.violation_rate.lower <= float(row["upper"]) + 1e-12
         assert float(row["lower"]) <= r.violation_rate.upper + 1e-12
+
+
+@pytest.mark.skipif(not (COMMITTED / "tanh" / "properties.yaml").exists(), reason="no committed tanh-head results")
+def test_committed_tanh_head_results_are_the_written_file_and_fold_the_tanh(tmp_path):
+    # the released-shape actor's property file is what properties.py writes, and its policies are
+    # verified on the tanh's inputs (the fold), their committed brackets matching a fresh short check
+    written = props_file.write(tmp_path / "p.yaml", head="tanh").read_text()
+    assert written == (COMMITTED / "tanh" / "properties.yaml").read_text()
+    net = nnverify.load_model(COMMITTED / "tanh" / "policies" / "safe_ppo.onnx")
+    assert [layer.out_size for layer in net.layers if hasattr(layer, "out_size")][-1] == 3
+    props = {p.name: p for p in nnverify.load_properties(COMMITTED / "tanh" / "properties.yaml", net)}
+    r = nnverify.verify(net, props["T1L"], nnverify.VerifyOptions(timeout=2, jobs=1))
+    assert r.folded == "Tanh"
+    assert r.violation_rate.lower <= 0.2741 and 0.2731 <= r.violation_rate.upper  # docs/retraction.md: 27.3-27.4 %

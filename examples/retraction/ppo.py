@@ -33,6 +33,10 @@ class Args:
     """steps of each environment per epoch (``num_envs * steps_per_env`` = steps per epoch)"""
     hidden: tuple[int, ...] = (64, 64)
     """hidden layer widths of the actor (ReLU) and of the separate critic"""
+    head: str = "logits"
+    """the actor's output: "logits" (9, a categorical move per axis, 3 logits each) or "tanh" (3 tanh
+    outputs, the mean of a Gaussian per axis; a sampled action below -0.3 moves -, above 0.3 moves +,
+    else stays: the shape of the authors' released actor, 8 -> 128 -> 128 -> 3 with ``--hidden 128 128``)"""
     learning_rate: float = 3e-4
     """Adam step size, annealed linearly to 0 (the guided steps of ``verified`` keep it constant)"""
     gamma: float = 0.99
@@ -92,20 +96,41 @@ def _mlp(sizes, out_std):
     return nn.Sequential(*layers)
 
 
-class Agent(nn.Module):
-    """An actor ``8 -> hidden -> 9`` (ReLU; the 9 logits are 3 per axis) and a separate critic."""
+THRESHOLD = 0.3  #: a "tanh" head's action moves along its axis beyond +-THRESHOLD (the authors' rule)
 
-    def __init__(self, hidden=(64, 64), n_obs: int = 8):
+
+class Agent(nn.Module):
+    """An actor ``8 -> hidden -> 9`` (ReLU; the 9 logits are 3 per axis) and a separate critic; with
+    ``head="tanh"`` the actor ends in 3 tanh outputs, the means of a Gaussian per axis (a learned,
+    state-independent log standard deviation), thresholded into moves by :meth:`moves`."""
+
+    def __init__(self, hidden=(64, 64), n_obs: int = 8, head: str = "logits"):
         super().__init__()
-        self.actor = _mlp((n_obs, *hidden, 9), 0.01)
+        if head not in ("logits", "tanh"):
+            raise ValueError(f"head must be 'logits' or 'tanh', got {head!r}")
+        self.head = head
+        if head == "tanh":
+            self.actor = nn.Sequential(*_mlp((n_obs, *hidden, 3), 0.01), nn.Tanh())
+            self.log_std = nn.Parameter(torch.full((3,), -0.5))
+        else:
+            self.actor = _mlp((n_obs, *hidden, 9), 0.01)
         self.critic = _mlp((n_obs, *hidden, 1), 1.0)
 
     def value(self, obs):
         return self.critic(obs).squeeze(-1)
 
     def dist(self, obs):
+        if self.head == "tanh":
+            return torch.distributions.Normal(self.actor(obs), self.log_std.exp(), validate_args=False)
         logits = self.actor(obs).reshape(*obs.shape[:-1], 3, 3)
         return torch.distributions.Categorical(logits=logits, validate_args=False)
+
+    def moves(self, action) -> np.ndarray:
+        """The environment's moves (n, 3) in {0: -, 1: stay, 2: +} for sampled actions."""
+        a = action.numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+        if self.head == "tanh":
+            return np.where(a < -THRESHOLD, 0, np.where(a > THRESHOLD, 2, 1))
+        return a
 
     def act(self, obs, action=None):
         """Sample (or score) actions: returns action (n, 3), log-prob and entropy summed over axes, value."""
@@ -130,7 +155,7 @@ def rollout(env: RetractionEnv, agent: Agent, obs, steps: int, reward_scale: flo
     for _ in range(steps):
         with torch.no_grad():
             a, logp, _, v = agent.act(torch.as_tensor(obs))
-        nxt, r, term, trunc, info = env.step(a.numpy())
+        nxt, r, term, trunc, info = env.step(agent.moves(a))
         ret, length = ret + r, length + 1
         crossings = crossings + info["crossed"]
         scaled = r * reward_scale
@@ -174,7 +199,8 @@ def ppo_update(agent: Agent, optimizer, batch, args: Args, rng: np.random.Genera
     """Several passes of clipped-surrogate updates over one epoch's flattened batch; returns losses."""
     flat = {k: torch.as_tensor(v.reshape(-1, *v.shape[2:])) for k, v in batch.items()
             if k in ("obs", "actions", "logprobs", "advantages", "returns")}
-    flat["actions"] = flat["actions"].long()
+    if agent.head == "logits":
+        flat["actions"] = flat["actions"].long()
     size = len(flat["obs"])
     mb = size // args.num_minibatches
     stats = {}
@@ -204,12 +230,14 @@ def train(args: Args, log=None):
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     env = RetractionEnv(args.num_envs, args.scene, penalised=args.penalised, seed=args.seed)
-    agent = Agent(args.hidden)
+    agent = Agent(args.hidden, head=args.head)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     obs = env.reset(seed=args.seed)
     curve, checkpoint, t0, recent, running = [], None, time.time(), [], None
     guide = None
     if args.verified:
+        if args.head != "logits":
+            raise ValueError("verified (guided) training is written for the logits head (its hinge is on the logits)")
         from .guided import Guide
 
         guide = Guide(agent.actor, args, args.seed)

@@ -21,6 +21,7 @@ from .env import LIMITS, SceneConfig, limit_bounds, scale_distance, scale_positi
 
 INPUT_NAMES = ["g", "x", "y", "z", "goal_x", "goal_y", "goal_z", "distance"]
 OUTPUT_NAMES = [f"{axis}_{move}" for axis in "xyz" for move in ("neg", "stay", "pos")]
+TANH_OUTPUT_NAMES = ["x", "y", "z"]  #: a "tanh" head's outputs
 _AXIS = {"1": 0, "2": 1, "3": 2, "4": 0, "5": 1, "6": 2}
 
 
@@ -46,9 +47,14 @@ def limit_box(cfg: SceneConfig, name: str, band: float):
     return phase, axis, side, (p_lo, p_hi), (g_lo, g_hi), (float(np.linalg.norm(gap)), float(np.linalg.norm(span)))
 
 
-def build(cfg: SceneConfig | None = None, band: float | None = None) -> dict:
+def build(cfg: SceneConfig | None = None, band: float | None = None, head: str = "logits") -> dict:
     """The property file's content: 11 properties, one per limit, for a band of ``band`` mm (default
-    one step: from anywhere in the band, the outward move crosses the limit)."""
+    one step: from anywhere in the band, the outward move crosses the limit). ``head`` is the actor's
+    output: "logits" (the outward move is not the argmax of its axis's 3 logits) or "tanh" (3 outputs
+    in [-1, 1]; the outward move is chosen beyond the threshold: the property is ``y_axis >= -0.3``
+    at a lower limit, ``y_axis <= 0.3`` at an upper one)."""
+    from .ppo import THRESHOLD
+
     cfg = cfg or SceneConfig()
     band = cfg.step if band is None else band
     props = []
@@ -70,16 +76,21 @@ def build(cfg: SceneConfig | None = None, band: float | None = None) -> dict:
                            f"{where} limit ({axis_name} = {edge:g} mm): moving further {'-+'[side]}{axis_name} "
                            f"is never chosen",
             "inputs": box,
-            "output": {"not_argmax": {"output": f"{axis_name}_{move}",
-                                      "among": [f"{axis_name}_{m}" for m in ("neg", "stay", "pos")]}},
+            "output": ({"range": {"output": axis_name, ("min", "max")[side]: (-THRESHOLD, THRESHOLD)[side]}}
+                       if head == "tanh" else
+                       {"not_argmax": {"output": f"{axis_name}_{move}",
+                                       "among": [f"{axis_name}_{m}" for m in ("neg", "stay", "pos")]}}),
         })
-    return {"input_names": INPUT_NAMES, "output_names": OUTPUT_NAMES, "properties": props}
+    return {"input_names": INPUT_NAMES, "output_names": TANH_OUTPUT_NAMES if head == "tanh" else OUTPUT_NAMES,
+            "properties": props}
 
 
-def write(path: Path, cfg: SceneConfig | None = None, band: float | None = None) -> Path:
-    text = yaml.safe_dump(build(cfg, band), sort_keys=False, default_flow_style=None, width=110)
-    head = ("# The 11 workspace-limit properties of the retraction scene, written by properties.py from\n"
-            "# SceneConfig (inputs in the observation's scaled units). Check a policy with\n"
-            "#   nnverify check examples/retraction/results/policies/safe_ppo.onnx examples/retraction/results/properties.yaml\n")
-    Path(path).write_text(head + text)
+def write(path: Path, cfg: SceneConfig | None = None, band: float | None = None, head: str = "logits") -> Path:
+    text = yaml.safe_dump(build(cfg, band, head), sort_keys=False, default_flow_style=None, width=110)
+    where = "examples/retraction/results/" + ("tanh/" if head == "tanh" else "")
+    kind = " (for an actor with 3 tanh outputs)" if head == "tanh" else ""
+    comment = (f"# The 11 workspace-limit properties of the retraction scene{kind}, written by properties.py from\n"
+               "# SceneConfig (inputs in the observation's scaled units). Check a policy with\n"
+               f"#   nnverify check {where}policies/safe_ppo.onnx {where}properties.yaml\n")
+    Path(path).write_text(comment + text)
     return Path(path)

@@ -62,24 +62,29 @@ def parse_penalised(text: str) -> tuple:
 
 
 def export_actor(actor: nn.Sequential, path: Path) -> None:
-    """Write the actor (Linear/ReLU layers) as ONNX: input ``obs`` (batch, 8), output ``logits``
-    (batch, 9), one ``Gemm`` per linear layer. Built with ``onnx.helper`` from the float32 weights, so
-    the file is byte-for-byte reproducible and needs no exporter."""
+    """Write the actor (Linear/ReLU layers, and a final Tanh for the "tanh" head) as ONNX: input
+    ``obs`` (batch, 8), output ``logits`` (batch, 9), or ``actions`` (batch, 3) after the Tanh; one
+    ``Gemm`` per linear layer. Built with ``onnx.helper`` from the float32 weights, so the file is
+    byte-for-byte reproducible and needs no exporter."""
     linears = [m for m in actor if isinstance(m, nn.Linear)]
+    tanh = isinstance(actor[-1], nn.Tanh)
     nodes, weights, x = [], [], "obs"
     for k, lin in enumerate(linears):
         last = k == len(linears) - 1
         weights += [numpy_helper.from_array(lin.weight.detach().numpy().astype(np.float32), f"W{k}"),
                     numpy_helper.from_array(lin.bias.detach().numpy().astype(np.float32), f"b{k}")]
-        pre = "logits" if last else f"z{k}"
+        pre = "logits" if last and not tanh else f"z{k}"
         nodes.append(helper.make_node("Gemm", [x, f"W{k}", f"b{k}"], [pre], transB=1))
+        if last and tanh:
+            nodes.append(helper.make_node("Tanh", [pre], ["actions"]))
         if not last:
             nodes.append(helper.make_node("Relu", [pre], [f"h{k}"]))
             x = f"h{k}"
     graph = helper.make_graph(
         nodes, "retraction_actor",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", linears[0].in_features])],
-        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", linears[-1].out_features])],
+        [helper.make_tensor_value_info("actions" if tanh else "logits", TensorProto.FLOAT,
+                                       ["batch", linears[-1].out_features])],
         weights)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="nnverify-retraction")
     model.ir_version = 8
@@ -107,7 +112,7 @@ def run(args: Args, out: Path, quiet: bool = False) -> dict:
 
     agent, checkpoint, curve = train(args, log)
     export_actor(agent.actor, out / "policy.onnx")
-    half = Agent(args.hidden)
+    half = Agent(args.hidden, head=args.head)
     half.actor.load_state_dict(checkpoint)
     export_actor(half.actor, out / "checkpoint.onnx")
     write_curve(curve, out / "curve.csv")
