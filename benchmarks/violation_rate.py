@@ -14,6 +14,9 @@ Cases:
 * ``tanh 50%`` / ``tanh 0.5%``: a random network of the paper's released shape (8 -> 128 -> 128 -> 3, ReLU
   hidden layers, tanh outputs; one input fixed), threshold properties ``y_0 <= t`` over the other seven,
   ``t`` chosen so that they fail on about 50 % and 0.5 % of the box;
+* ``released safe T1L`` ...: trained policies of that shape (the retraction study's Safe-PPO and
+  Unsafe-PPO with ``--head tanh --hidden 128 128``, examples/retraction/results/tanh/) and their
+  threshold properties (``y_x >= -0.3`` ...) that are neither 0 nor 100 %;
 * ``acas 2_7 p2`` / ``acas 4_5 p2``: ACAS Xu property 2 (needs ../shared/benchmarks/acasxu/).
 
 For each case and budget it prints the bracket of the old bookkeeping (whole boxes, the output tanh
@@ -64,6 +67,14 @@ def cases(study=False):
                 out.append((f"{policy} {name}", net, props[name]))
     if study:
         return out
+    tanh = RETRACTION / "tanh"
+    for policy, names in (("safe_ppo", ("T1L", "T2L")), ("unsafe_ppo", ("T1L", "T2L", "T4L"))):
+        path = tanh / "policies" / f"{policy}.onnx"
+        if path.exists():
+            net = nnverify.load_model(path)
+            props = {p.name: p for p in nnverify.load_properties(tanh / "properties.yaml", net)}
+            for name in names:
+                out.append((f"released {policy.split('_')[0]} {name}", net, props[name]))
     net = paper_shaped()
     lo, hi = -np.ones(8), np.ones(8)
     lo[0] = hi[0] = 1.0  # one input fixed, as the paper's phase flag
