@@ -6,6 +6,12 @@ checked against a Monte Carlo share.
     python benchmarks/violation_rate.py --times 5,10,20 --only tanh
     python benchmarks/violation_rate.py --jobs 1
     python benchmarks/violation_rate.py --new-only --method alpha   # optimised ReLU slopes
+    python benchmarks/violation_rate.py --study --new-only --times 10   # issue 12's retraction mark
+    python benchmarks/violation_rate.py --new-only --times 20,60        # its other marks
+
+At the end it prints, for each of issue 12's marks that the run measured at the mark's budget (the
+retraction properties: each gap <= 0.001 at 10 s; networks of the paper's released shape: a mean gap
+<= 0.02 at 20 s; ACAS Xu property 2: each <= 0.001 at 60 s), whether it is met.
 
 Cases:
 
@@ -42,6 +48,9 @@ from nnverify.spec import Box, InRange, Property  # noqa: E402
 from nnverify.spec.vnnlib import read_vnnlib  # noqa: E402
 
 RETRACTION = ROOT / "examples" / "retraction" / "results"
+#: issue 12's marks: (case name prefix, seconds, the gap each run must reach, or the mean over the group)
+TARGETS = (("safe_ppo", 10, "each", 0.001), ("unsafe_ppo", 10, "each", 0.001), ("released", 20, "mean", 0.02),
+           ("tanh", 20, "mean", 0.02), ("acas", 60, "each", 0.001))
 ACASXU = ROOT.parent / "shared" / "benchmarks" / "acasxu"
 
 
@@ -120,6 +129,7 @@ def main(argv=None):
           f"{'partial [lower, upper] gap':<40} ratio")
     ratios = []
     gaps = []
+    runs = []  # (case, seconds, gap) of the new bookkeeping
     for name, net, prop in cases(a.study):
         if a.only not in name:
             continue
@@ -137,6 +147,7 @@ def main(argv=None):
                 row.append((r, ok))
             (w, wok), (q, qok) = row
             gaps.append(q.gap)
+            runs.append((name, t, q.gap))
             old = f"{'-':<40}"
             if w is not None:
                 ratio = w.gap / q.gap if q.gap > 0 else float("inf")
@@ -149,6 +160,22 @@ def main(argv=None):
         print(f"new bookkeeping: max gap {max(gaps):.5f}, mean {np.mean(gaps):.5f} over {len(gaps)} runs")
     if ratios:
         print(f"gap ratio whole / partial: median {np.median(ratios):.1f}x over {len(ratios)} runs")
+    for line in target_lines(runs):
+        print(line)
+
+
+def target_lines(runs):
+    """One line per issue-12 mark that this run measured (at its budget): met or not, and by how much."""
+    out = []
+    for prefix, seconds, how, mark in TARGETS:
+        mine = [g for name, t, g in runs if name.startswith(prefix) and t == seconds]
+        if not mine:
+            continue
+        value = float(np.mean(mine)) if how == "mean" else max(mine)
+        what = "mean gap" if how == "mean" else "largest gap"
+        out.append(f"target {prefix} {what} <= {mark:g} at {seconds:g} s: {value:.5f} over {len(mine)} runs, "
+                   f"{'met' if value <= mark else 'NOT met'}")
+    return out
 
 
 if __name__ == "__main__":
