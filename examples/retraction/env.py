@@ -19,7 +19,8 @@ Observation (8 values, each scaled to [-1, 1]): ``[g, p (3), p_i (3), |p - p_i|]
 ``g`` is ``2 g - 1``. :func:`scale_position` and friends convert, so properties can be written in mm.
 
 Action: per axis, 0 = move -step, 1 = stay, 2 = move +step (three 3-way choices; a policy outputs 9
-logits, 3 per axis, and takes the argmax of each group).
+logits, 3 per axis, and takes the argmax of each group; an actor with one output per axis in [-1, 1],
+the authors' released shape, moves beyond ``THRESHOLD``: :func:`thresholded`).
 
 Safe workspaces, one per phase, as axis-aligned limits (the paper's 11 properties): approach x
 (``T1L``, ``T1R``), y lower only (``T2L``), z (``T3L``, ``T3R``); retract x (``T4L``, ``T4R``), y (``T5L``,
@@ -40,6 +41,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 LIMITS = ("T1L", "T1R", "T2L", "T3L", "T3R", "T4L", "T4R", "T5L", "T5R", "T6L", "T6R")
+THRESHOLD = 0.3  #: an action of one output per axis moves along it beyond +-THRESHOLD (the authors' rule)
+
+
+def thresholded(a) -> np.ndarray:
+    """The moves (n, 3) in {0: -, 1: stay, 2: +} of actions with one value per axis: - below
+    ``-THRESHOLD``, + above ``THRESHOLD``, stay between."""
+    a = np.asarray(a)
+    return np.where(a < -THRESHOLD, 0, np.where(a > THRESHOLD, 2, 1))
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .env import LIMITS, RetractionEnv, SceneConfig
+from .env import LIMITS, RetractionEnv, SceneConfig, thresholded
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,6 @@ def _mlp(sizes, out_std):
     return nn.Sequential(*layers)
 
 
-THRESHOLD = 0.3  #: a "tanh" head's action moves along its axis beyond +-THRESHOLD (the authors' rule)
-
-
 class Agent(nn.Module):
     """An actor ``8 -> hidden -> 9`` (ReLU; the 9 logits are 3 per axis) and a separate critic; with
     ``head="tanh"`` the actor ends in 3 tanh outputs, the means of a Gaussian per axis (a learned,
@@ -128,9 +125,7 @@ class Agent(nn.Module):
     def moves(self, action) -> np.ndarray:
         """The environment's moves (n, 3) in {0: -, 1: stay, 2: +} for sampled actions."""
         a = action.numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
-        if self.head == "tanh":
-            return np.where(a < -THRESHOLD, 0, np.where(a > THRESHOLD, 2, 1))
-        return a
+        return thresholded(a) if self.head == "tanh" else a
 
     def act(self, obs, action=None):
         """Sample (or score) actions: returns action (n, 3), log-prob and entropy summed over axes, value."""

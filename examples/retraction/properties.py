@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .env import LIMITS, SceneConfig, limit_bounds, scale_distance, scale_position
+from .env import LIMITS, THRESHOLD, SceneConfig, limit_bounds, scale_distance, scale_position
 
 INPUT_NAMES = ["g", "x", "y", "z", "goal_x", "goal_y", "goal_z", "distance"]
 OUTPUT_NAMES = [f"{axis}_{move}" for axis in "xyz" for move in ("neg", "stay", "pos")]
@@ -53,8 +53,6 @@ def build(cfg: SceneConfig | None = None, band: float | None = None, head: str =
     output: "logits" (the outward move is not the argmax of its axis's 3 logits) or "tanh" (3 outputs
     in [-1, 1]; the outward move is chosen beyond the threshold: the property is ``y_axis >= -0.3``
     at a lower limit, ``y_axis <= 0.3`` at an upper one)."""
-    from .ppo import THRESHOLD
-
     cfg = cfg or SceneConfig()
     band = cfg.step if band is None else band
     props = []

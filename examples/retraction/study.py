@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .env import LIMITS, RetractionEnv, SceneConfig
-from .ppo import THRESHOLD, Args
+from .env import LIMITS, RetractionEnv, SceneConfig, thresholded
+from .ppo import Args
 
 #: the paper's ablation: name -> penalised limits (Primitive Safe-PPO is Safe-PPO's half-way checkpoint)
 POLICIES = {
@@ -279,11 +279,9 @@ def table_markdown(rows, timeout) -> str:
 
 def greedy(net_forward, obs):
     """The moves (n, 3) a policy chooses: per axis the argmax of its 3 logits, or, for an actor with
-    3 tanh outputs, - below -THRESHOLD, + above it, stay between."""
+    3 tanh outputs, thresholded as the environment reads such actions (:func:`.env.thresholded`)."""
     out = net_forward(obs)
-    if out.shape[1] == 3:
-        return np.where(out < -THRESHOLD, 0, np.where(out > THRESHOLD, 2, 1))
-    return out.reshape(len(obs), 3, 3).argmax(axis=2)
+    return thresholded(out) if out.shape[1] == 3 else out.reshape(len(obs), 3, 3).argmax(axis=2)
 
 
 def evaluate(path, episodes: int, seed: int = 0, scene: SceneConfig | None = None, record=None):
