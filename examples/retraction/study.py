@@ -110,15 +110,16 @@ def present(out: Path) -> list:
     return paths
 
 
-def verify_all(out: Path, timeout: float, ray: str | None = None):
-    """Every property on every policy, through :func:`nnverify.study.study`: each pair's result is kept in
-    ``out/verification`` as it is known, so a rerun (or one after an interruption) computes only what is
-    missing; ``ray`` runs the pairs on a Ray cluster (see docs/scale-out.md). Then the tables."""
+def _verified(out: Path, models, timeout: float, ray: str | None):
+    """Every property on ``models`` through :func:`nnverify.study.study` (results kept in
+    ``out/verification``, a pair already there not recomputed; ``ray`` as :func:`verify_all`); ends the
+    run with exit 2 if any pair failed or the study was interrupted. Returns ``entries(path)``, that
+    file's ``{property: entry}`` (the study verifies a file once, whatever its name: a policy identical
+    to another shares its entries), and the study's report."""
     import nnverify
     from nnverify.model.load import file_sha256
     from nnverify.study import study as run_study
 
-    models = present(out)
     report = run_study(models, out / "properties.yaml", out / "verification", nnverify.VerifyOptions(timeout=timeout),
                        ray=ray)
     failed = [e for e in report.entries if e.error]
@@ -126,12 +127,21 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
         print(f"error: verification incomplete: {failed[0].error if failed else 'interrupted'} "
               f"(rerun to finish; finished pairs are kept in {out / 'verification'})", file=sys.stderr)
         raise SystemExit(2)  # as nnverify's own commands: 1 would read as a confirmed violation
-    by_file = {}  # the study verifies a file once, whatever its name: a policy identical to another shares its rows
+    by_file = {}
     for e in report.entries:
-        by_file.setdefault(e.model_sha256, []).append(e)
+        by_file.setdefault(e.model_sha256, {})[e.property] = e
+    return (lambda path: by_file[file_sha256(path)]), report
+
+
+def verify_all(out: Path, timeout: float, ray: str | None = None):
+    """Every property on every policy, through :func:`nnverify.study.study`: each pair's result is kept in
+    ``out/verification`` as it is known, so a rerun (or one after an interruption) computes only what is
+    missing; ``ray`` runs the pairs on a Ray cluster (see docs/scale-out.md). Then the tables."""
+    models = present(out)
+    entries, report = _verified(out, models, timeout, ray)
     rows = []
     for name, path in zip(ORDER, models):  # (present() keeps ORDER's order)
-        for e in sorted(by_file[file_sha256(path)], key=lambda e: LIMITS.index(e.property)):
+        for e in sorted(entries(path).values(), key=lambda e: LIMITS.index(e.property)):
             r, v = e.result, e.result["violation_rate"]
             rows.append({"policy": name, "property": e.property, "status": r["status"], "lower": v["lower"],
                          "upper": v["upper"], "estimate": v["estimate"], "boxes": r["boxes"],
@@ -163,9 +173,6 @@ def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, nam
     many properties are proved at 0, the largest gap left, and its success and crossings. The table's
     columns are the first seed's policies; this is the spread. A seed's run that is missing is named
     and left out."""
-    import nnverify
-    from nnverify.study import study as run_study
-
     jobs = [(name, seed, out / "runs" / name / f"seed{seed}" / "policy.onnx") for name in names for seed in seeds]
     missing = [str(j[2]) for j in jobs if not j[2].exists()]
     if missing:
@@ -173,20 +180,10 @@ def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, nam
     jobs = [j for j in jobs if j[2].exists()]
     if not jobs:
         return []
-    report = run_study([*present(out), *(j[2] for j in jobs)], out / "properties.yaml", out / "verification",
-                       nnverify.VerifyOptions(timeout=timeout), ray=ray)
-    failed = [e for e in report.entries if e.error]
-    if failed or report.interrupted:
-        print(f"error: verification incomplete: {failed[0].error if failed else 'interrupted'}", file=sys.stderr)
-        raise SystemExit(2)
-    from nnverify.model.load import file_sha256
-
-    by_file = {}
-    for e in report.entries:
-        by_file.setdefault(e.model_sha256, {})[e.property] = e.result["violation_rate"]
+    entries, _ = _verified(out, [*present(out), *(j[2] for j in jobs)], timeout, ray)
     rows = []
     for name, seed, path in jobs:
-        rates = by_file[file_sha256(path)]
+        rates = {p: e.result["violation_rate"] for p, e in entries(path).items()}
         ev = evaluate(path, episodes)
         uppers = [rates[p]["upper"] for p in LIMITS]
         rows.append({"policy": name, "seed": seed, "mean_upper": round(float(np.mean(uppers)), 6),
