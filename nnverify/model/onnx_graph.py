@@ -41,7 +41,6 @@ from nnverify.errors import ModelError
 from nnverify.model.layers import ACTIVATIONS, Dense, ReLU, Softmax
 from nnverify.model.network import FusionOverflow, compose
 from nnverify.model.onnx_ops import OPS
-from nnverify.model.onnx_proto import api
 
 # operators that only move values (their other inputs are constant indices, shapes or axes): read by
 # running them on the indices of their input's values
@@ -319,15 +318,14 @@ class _Graph:
     def _move(self, node, consts, var):
         """An operator that moves values: run on the indices of its input's values (by ONNX's reference
         runtime, exact on integers), it says where each output value comes from."""
-        from nnverify.model.onnx_loader import _evaluate
+        from nnverify.model.onnx_loader import _evaluate, _schema
 
         op = node.op_type
         probe = self.Chain(self.path, "", [], self.opset, self.functions)
-        try:
-            known = set(api().get_schema(op, self.opset).attributes)
-        except api().SchemaError:
+        schema = _schema(op, self.opset)  # cached: check_schema below reads it too
+        if schema is None:
             self.fail(node, f"is not an operator of opset {self.opset}")
-        probe.check_schema(node, known)
+        probe.check_schema(node, set(schema[2]))
         if op == "Concat":
             self._concat(node, consts, probe)
             return
