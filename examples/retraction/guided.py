@@ -21,15 +21,21 @@ What is finally reported is still nnverify's sound bracket over the whole box, n
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import torch
 
+from nnverify.spec.yaml_file import read_yaml
+
 from . import properties as props_file
+from .properties import INPUT_NAMES, OUTPUT_NAMES
 
 POOL = 2048  #: the most counterexample states kept (the oldest go first)
 
 
-def targets(scene, dtype=np.float32):
+def targets(scene):
     """The property boxes of ``scene`` as arrays: ``lo`` and ``hi`` (P, 8), ``unsafe`` (P,) the index of
     the move never to choose among the 9 logits, ``others`` (P, 2) the other moves of its axis."""
     spec = props_file.build(scene)
@@ -41,7 +47,7 @@ def targets(scene, dtype=np.float32):
         rule = p["output"]["not_argmax"]
         unsafe.append(props_file.OUTPUT_NAMES.index(rule["output"]))
         others.append([props_file.OUTPUT_NAMES.index(o) for o in rule["among"] if o != rule["output"]])
-    return (np.array(lo, dtype), np.array(hi, dtype), np.array(unsafe), np.array(others))
+    return (np.array(lo, np.float32), np.array(hi, np.float32), np.array(unsafe), np.array(others))
 
 
 def unsafe_margin(logits, unsafe, others):
@@ -63,7 +69,9 @@ class Guide:
     def __init__(self, actor, args, seed: int):
         self.actor, self.args = actor, args
         self.lo, self.hi, self.unsafe, self.others = targets(args.scene)
-        self.boxes64 = targets(args.scene, np.float64)[:2]  # the property file's boxes, for nnverify
+        with tempfile.TemporaryDirectory() as d:  # the same properties as nnverify reads them, for search()
+            self.props = read_yaml(props_file.write(Path(d) / "properties.yaml", args.scene), len(INPUT_NAMES),
+                                   len(OUTPUT_NAMES))
         self.gen = torch.Generator().manual_seed(seed + 7919)
         self.rng = np.random.default_rng(seed + 7919)
         self.optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, eps=1e-5)
@@ -112,18 +120,10 @@ class Guide:
         of 16, one core: the same answer on any machine) and keep what it finds; returns the number
         found this time."""
         import nnverify
-        from nnverify.spec import Box, Property
-        from nnverify.spec.property import Polytope
 
         net = nnverify.load_model(self.actor)
         new = 0
-        for k in range(self.lo.shape[0]):
-            # unsafe: logit(unsafe) >= logit(other) for both other moves of the axis, as not_argmax reads
-            A = np.zeros((2, 9))
-            A[np.arange(2), self.others[k]] = 1.0
-            A[:, self.unsafe[k]] = -1.0
-            prop = Property(f"P{k}", (Box(self.boxes64[0][k], self.boxes64[1][k]),),
-                            (Polytope(A, np.zeros(2), np.zeros(2, dtype=bool)),))
+        for k, prop in enumerate(self.props):
             r = nnverify.verify(net, prop, nnverify.VerifyOptions(decide=True, timeout=None, jobs=1, batch_size=16,
                                                                   max_boxes=self.args.verified_boxes))
             if r.counterexample is None:
