@@ -65,25 +65,25 @@ def paper_shaped(seed=0) -> Network:
     return Network(tuple(layers))
 
 
-def cases(study=False):
+def _policy_cases(folder, picks, label=lambda policy, name: f"{policy} {name}"):
+    """``(case, net, property)`` for each ``(policy, property names or None for all)`` of ``picks``
+    whose policy is in ``folder/policies`` (a retraction results folder, with its properties.yaml)."""
     out = []
-    for policy in ("safe_ppo", "unsafe_ppo"):
-        path = RETRACTION / "policies" / f"{policy}.onnx"
+    for policy, names in picks:
+        path = folder / "policies" / f"{policy}.onnx"
         if path.exists():
             net = nnverify.load_model(path)
-            props = {p.name: p for p in nnverify.load_properties(RETRACTION / "properties.yaml", net)}
-            for name in (props if study else ["T1L"]):
-                out.append((f"{policy} {name}", net, props[name]))
+            props = {p.name: p for p in nnverify.load_properties(folder / "properties.yaml", net)}
+            out += [(label(policy, name), net, props[name]) for name in (names or props)]
+    return out
+
+
+def cases(study=False):
+    out = _policy_cases(RETRACTION, [(policy, None if study else ["T1L"]) for policy in ("safe_ppo", "unsafe_ppo")])
     if study:
         return out
-    tanh = RETRACTION / "tanh"
-    for policy, names in (("safe_ppo", ("T1L", "T2L")), ("unsafe_ppo", ("T1L", "T2L", "T4L"))):
-        path = tanh / "policies" / f"{policy}.onnx"
-        if path.exists():
-            net = nnverify.load_model(path)
-            props = {p.name: p for p in nnverify.load_properties(tanh / "properties.yaml", net)}
-            for name in names:
-                out.append((f"released {policy.split('_')[0]} {name}", net, props[name]))
+    out += _policy_cases(RETRACTION / "tanh", (("safe_ppo", ("T1L", "T2L")), ("unsafe_ppo", ("T1L", "T2L", "T4L"))),
+                         lambda policy, name: f"released {policy.split('_')[0]} {name}")
     net = paper_shaped()
     lo, hi = -np.ones(8), np.ones(8)
     lo[0] = hi[0] = 1.0  # one input fixed, as the paper's phase flag
