@@ -242,11 +242,10 @@ class _Reader:
 
 
 def _spend(budget, n, reader):
-    budget[0] -= n
-    if budget[0] < 0:
-        from nnverify.spec.vnnlib import MAX_ATOMS
+    """The 1.0 reader's atom budget (:func:`nnverify.spec.vnnlib._spend`), charged for ``reader``'s file."""
+    from nnverify.spec.vnnlib import _spend as spend
 
-        raise PropertyError(f"{reader.where}: the formula's disjunctive normal form has more than {MAX_ATOMS} atoms")
+    spend(budget, n, reader.where)
 
 
 def read_alternatives(text, where, n_inputs=None, n_outputs=None):
