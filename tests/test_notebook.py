@@ -8,6 +8,7 @@ user or the system installed is looked at.
 
 from __future__ import annotations
 
+import ast
 import copy
 import os
 import re
@@ -86,7 +87,8 @@ def test_the_kernel_is_this_interpreter_with_this_nnverify(executed):
     cells, _, argv = executed
     assert argv[0] == sys.executable
     (result,) = [o for o in cells[0].outputs if o["output_type"] == "execute_result"]
-    assert result["data"]["text/plain"] == repr((sys.executable, nnverify.__file__))
+    # (IPython pretty-prints the tuple, across lines when the paths are long: compare values, not text)
+    assert ast.literal_eval(result["data"]["text/plain"]) == (sys.executable, nnverify.__file__)
 
 
 def test_the_bar_redraws_on_stderr_and_clear_blanks_it(executed):
