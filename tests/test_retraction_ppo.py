@@ -89,9 +89,10 @@ def test_a_tanh_actor_exports_and_its_properties_fold_the_tanh(tmp_path):
 
 def test_a_short_training_run_improves_the_return():
     # an easy scene: start a few mm from the fat, lift it 8 mm, short episodes, no limits in the way
-    scene = replace(SceneConfig(), start_lo=(-36.0, 2.0, -3.0), start_hi=(-32.0, 5.0, 3.0), p_tumour=(-30.0, 0.0, 0.0),
-                    p_target=(-30.0, 8.0, 0.0), max_steps=80)
-    args = replace(Args(), epochs=25, num_envs=8, steps_per_env=100, scene=scene, seed=1, penalised=())
+    scene = replace(SceneConfig(), start_lo=(-36.0, 2.0, -3.0), start_hi=(-32.0, 5.0, 3.0), tumour_lo=(-30.0, 0.0, 0.0),
+                    tumour_hi=(-30.0, 0.0, 0.0), offset_lo=(0.0, 8.0, 0.0), offset_hi=(0.0, 8.0, 0.0), max_steps=80,
+                    grasp_radius=4.0, success_tol=5.0)
+    args = replace(Args(), epochs=25, num_envs=8, steps_per_env=100, scene=scene, seed=1, penalised=(), retract_starts=0.0)
     _, checkpoint, curve = train(args)
     returns = [row["charts/return"] for row in curve]
     first = np.nanmean(returns[:4])

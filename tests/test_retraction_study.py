@@ -30,21 +30,37 @@ def test_properties_are_written_from_the_workspace(tmp_path):
     t5r = props[LIMITS.index("T5R")].domain[0]
     assert t5r.lower[0] == 1 and t5r.upper[2] == pytest.approx(
         observe(cfg, np.ones(1), np.array([[0, cfg.retract["T5R"], 0]]), np.zeros((1, 3)))[0, 2], abs=1e-6)
-    # every state the scene produces in the band near a limit lies in that limit's box
+    # every state the scene produces in the band near a limit lies in that limit's box, exactly: the
+    # observation as the policy reads it (float32), with no tolerance
     env = RetractionEnv(256, seed=0)
-    obs = env.reset(seed=0)
+    env.reset(seed=0)
     rng = np.random.default_rng(0)
     inside = 0
     for _ in range(300):
         obs, *_ = env.step(rng.integers(0, 3, size=(256, 3)))
         for p in props:
-            b = p.domain[0]
-            sel = np.all(obs[:, :4] >= b.lower[:4] - 1e-6, axis=1) & np.all(obs[:, :4] <= b.upper[:4] + 1e-6, axis=1)
+            phase, _, _, (p_lo, p_hi), _, _ = props_file.limit_box(cfg, p.name, cfg.step)
+            sel = (env.g == phase) & np.all(env.p >= p_lo, axis=1) & np.all(env.p <= p_hi, axis=1)
             if sel.any():
                 inside += int(sel.sum())
-                assert np.all(obs[sel] >= b.lower - 1e-5) and np.all(obs[sel] <= b.upper + 1e-5), p.name
+                b = p.domain[0]
+                assert np.all(obs[sel] >= b.lower) and np.all(obs[sel] <= b.upper), p.name
     assert inside > 0
 
+
+
+def test_a_state_against_the_ribs_is_inside_the_approach_boxes(tmp_path):
+    # the box bounds are written with 6 decimals, rounded outwards: y = 22 mm (the ribs) scales to
+    # 0.6444444..., which a bound rounded to the nearest decimal (0.644444) would cut off
+    path = props_file.write(tmp_path / "p.yaml")
+    net = nnverify.Network((nnverify.model.network.Dense(np.zeros((9, 8)), np.arange(9.0)),))
+    props = {p.name: p for p in nnverify.load_properties(path, net)}
+    cfg = SceneConfig()
+    x = cfg.approach["T1L"] + cfg.step / 2
+    obs = observe(cfg, np.zeros(1), np.array([[x, cfg.ribs_y, 0.0]]), np.array([cfg.p_tumour]))[0]
+    b = props["T1L"].domain[0]
+    assert np.all(obs >= b.lower) and np.all(obs <= b.upper)
+    assert 0 < b.upper[2] - float(obs[2]) < 2e-6  # outwards by no more than two units of the 6th decimal
 
 def test_reproduce_quick_produces_every_file(tmp_path, capsys):
     pytest.importorskip("torch")
@@ -72,7 +88,9 @@ def test_reproduce_quick_produces_every_file(tmp_path, capsys):
     assert all(r["paper"] == "" for r in cmp if r["policy"] == "verified_ppo")
     with open(out / "seeds.csv") as f:
         seeds = list(csv.DictReader(f))
-    assert {(r["policy"], int(r["seed"])) for r in seeds} == {(n, k) for n in study.SEEDED for k in (0, 1)}
+    # every seed of the policies trained on several, and each Safe-PPO seed's half-way checkpoint
+    assert {(r["policy"], int(r["seed"])) for r in seeds} == {(n, k) for n in (*study.SEEDED, "primitive_safe_ppo")
+                                                               for k in (0, 1)}
     # the verification is an nnverify study: its results are kept, and a rerun computes nothing again
     assert (out / "verification" / "summary.csv").stat().st_size > 0
     capsys.readouterr()
@@ -112,7 +130,7 @@ def test_committed_table_matches_a_fresh_check_of_one_policy():
         assert float(row["lower"]) <= r.violation_rate.upper + 1e-12
 
 
-@pytest.mark.skipif(not (COMMITTED / "tanh" / "properties.yaml").exists(), reason="no committed tanh-head results")
+@pytest.mark.skipif(not (COMMITTED / "tanh" / "verification" / "summary.csv").exists(), reason="no committed tanh-head results")
 def test_committed_tanh_head_results_are_the_written_file_and_fold_the_tanh(tmp_path):
     # the released-shape actor's property file is what properties.py writes, and its policies are
     # verified on the tanh's inputs (the fold), their committed brackets matching a fresh short check
@@ -123,4 +141,8 @@ def test_committed_tanh_head_results_are_the_written_file_and_fold_the_tanh(tmp_
     props = {p.name: p for p in nnverify.load_properties(COMMITTED / "tanh" / "properties.yaml", net)}
     r = nnverify.verify(net, props["T1L"], nnverify.VerifyOptions(timeout=2, jobs=1))
     assert r.folded == "Tanh"
-    assert r.violation_rate.lower <= 0.2741 and 0.2731 <= r.violation_rate.upper  # docs/retraction.md: 27.3-27.4 %
+    with open(COMMITTED / "tanh" / "verification" / "summary.csv") as f:
+        row = next(r for r in csv.DictReader(f) if r["model"].endswith("safe_ppo.onnx") and r["property"] == "T1L")
+    lo, hi = float(row["lower"]), float(row["upper"])  # docs/retraction.md: 0.2-0.4 %
+    assert 0 < lo <= hi < 0.01
+    assert r.violation_rate.lower <= hi + 1e-12 and lo <= r.violation_rate.upper + 1e-12

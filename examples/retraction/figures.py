@@ -170,10 +170,11 @@ def in_box(states, prop, tol: float = 1e-6):
 
 def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "T1L"):
     """The paper's Fig. 5 for ``prop_name`` on Safe-PPO: left, nnverify's violation map over the EE's y
-    and the distance (the other inputs at the box centre) with the visited states that lie in the
-    property's box on top; right, the histogram of those in-box states over the same extent. The title
-    says how many of the states visited in ``episodes`` greedy episodes lie in the box and in how many of
-    them the policy takes the unsafe move. Returns the map and those counts."""
+    and the distance (the goal's coordinate along the limit's axis at its end beyond the limit, the
+    other inputs at the box centre) with the visited states that lie in the property's box on top;
+    right, the histogram of those in-box states over the same extent. The title says how many of the
+    states visited in ``episodes`` greedy episodes lie in the box and in how many of them the policy
+    takes the unsafe move. Returns the map and those counts."""
     import nnverify
     from nnverify.report.maps import plot_map
 
@@ -182,7 +183,15 @@ def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "
     prop = next(p for p in nnverify.load_properties(out / "properties.yaml", net) if p.name == prop_name)
     names = props_file.INPUT_NAMES
     dims = (names.index("y"), names.index("distance"))
-    vmap = nnverify.violation_map(net, prop, dims, timeout=timeout)
+    # the goal's coordinate along the limit's axis at its end beyond the limit (the episodes where
+    # the limit stands between the EE and its goal); the other inputs at the box centre
+    cfg = SceneConfig()
+    _, k, side, *_ = props_file.limit_box(cfg, prop_name, cfg.step)
+    axis = "xyz"[k]
+    g = names.index(f"goal_{axis}")
+    b = prop.domain[0]
+    fixed = {g: float(b.upper[g] if side else b.lower[g])}
+    vmap = nnverify.violation_map(net, prop, dims, fixed=fixed, timeout=timeout)
     seen = []
     evaluate(path, episodes, seed=1, record=seen)
     seen = np.concatenate(seen)
@@ -193,8 +202,9 @@ def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "
     share = len(band) / max(len(seen), 1)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     plot_map(vmap, axes[0], names=names,
-             title=f"Safe-PPO, {prop_name}: violation map (other inputs at the box centre)\n"
-                   "black dots: the visited states that lie in the property's box")
+             title=f"Safe-PPO, {prop_name}: violation map\n(goal_{axis} at its end beyond the limit, the other "
+                   "inputs at the box centre)\nblack dots: the visited states that lie in the property's box")
+    axes[0].title.set_fontsize("medium")
     (x0, x1), (y0, y1) = vmap.extent
     if len(band):
         axes[0].scatter(band[:, dims[0]], band[:, dims[1]], s=4, c="k")

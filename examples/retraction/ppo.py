@@ -61,6 +61,10 @@ class Args:
     """fraction of the epochs after which a checkpoint of the actor is kept (Primitive Safe-PPO)"""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """the scene geometry"""
+    retract_starts: float = 0.5
+    """share of the training episodes that start in the retract phase, the fat grasped and the end
+    effector anywhere in the retract workspace (exploring starts: the paper randomises p0; this also
+    randomises the start of its second phase), so training meets every limit of both phases"""
     verified: bool = False
     """verification-guided training (not in the paper; see guided.py): after each PPO update, a hinge on
     the unsafe move's margin at states of the property boxes and at nnverify's counterexamples, with
@@ -224,7 +228,8 @@ def train(args: Args, log=None):
     state at ``checkpoint_at`` of the epochs, and one dict of metrics per epoch."""
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    env = RetractionEnv(args.num_envs, args.scene, penalised=args.penalised, seed=args.seed)
+    env = RetractionEnv(args.num_envs, args.scene, penalised=args.penalised, seed=args.seed,
+                        retract_starts=args.retract_starts)
     agent = Agent(args.hidden, head=args.head)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     obs = env.reset(seed=args.seed)

@@ -12,6 +12,7 @@ the robot can reach (as in the paper): a violation may sit at a state that no ep
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -39,12 +40,20 @@ def limit_box(cfg: SceneConfig, name: str, band: float):
         p_hi[axis] = lo[axis] + band
     else:
         p_lo[axis] = hi[axis] - band
-    goal = np.asarray(cfg.p_tumour if phase == 0 else cfg.p_target)
-    g_lo, g_hi = goal - cfg.jitter, goal + cfg.jitter
+    g_lo, g_hi = (cfg.tumour_lo, cfg.tumour_hi) if phase == 0 else cfg.target_box()
+    g_lo, g_hi = np.asarray(g_lo, dtype=float), np.asarray(g_hi, dtype=float)
     # per axis |p - p_i| lies in [gap, span]; the distance range is their norms
     gap = np.maximum(0, np.maximum(p_lo - g_hi, g_lo - p_hi))
     span = np.maximum(p_hi - g_lo, g_hi - p_lo)
     return phase, axis, side, (p_lo, p_hi), (g_lo, g_hi), (float(np.linalg.norm(gap)), float(np.linalg.norm(span)))
+
+
+def _outward(lo: float, hi: float) -> list:
+    """``[lo, hi]`` written with 6 decimals, rounded outwards with half a unit of the last decimal to
+    spare, so that the box holds every state of the band also once the observation is cast to float32
+    (a bound to the nearest decimal would cut off, e.g., the states against the ribs: y = 22 mm scales
+    to 0.6444444...)."""
+    return [math.floor(lo * 1e6 - 0.5) / 1e6, math.ceil(hi * 1e6 + 0.5) / 1e6]
 
 
 def build(cfg: SceneConfig | None = None, band: float | None = None, head: str = "logits") -> dict:
@@ -63,7 +72,7 @@ def build(cfg: SceneConfig | None = None, band: float | None = None, head: str =
         flag = 2.0 * phase - 1
         lo = [flag, *sp_lo, *sg_lo, scale_distance(cfg, d_lo)]
         hi = [flag, *sp_hi, *sg_hi, scale_distance(cfg, d_hi)]
-        box = {n: [round(float(a), 6), round(float(b), 6)] for n, a, b in zip(INPUT_NAMES, lo, hi)}
+        box = {"g": [flag, flag], **{n: _outward(a, b) for n, a, b in zip(INPUT_NAMES[1:], lo[1:], hi[1:])}}
         axis_name = "xyz"[axis]
         move = ("neg", "pos")[side]
         edge = p_hi[axis] - band if side == 0 else p_lo[axis] + band

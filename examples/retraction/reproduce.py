@@ -34,7 +34,7 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="a seconds-long smoke run of the whole pipeline")
     p.add_argument("--skip-training", action="store_true", help="use the policies already in OUT/policies")
     p.add_argument("--epochs", type=int, default=None, help="epochs per policy (default 800; --quick 3)")
-    p.add_argument("--timeout", type=float, default=None, help="seconds per property (default 30; --quick 0.2)")
+    p.add_argument("--timeout", type=float, default=None, help="seconds per property (default 20; --quick 0.2)")
     p.add_argument("--jobs", type=int, default=None, help="training processes (default: the CPU count)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="verify the pairs on a Ray cluster: auto, ray://HOST:PORT or local (docs/scale-out.md)")
@@ -42,7 +42,7 @@ def main(argv=None):
 
     quick = a.quick
     epochs = a.epochs or (3 if quick else Args.epochs)
-    timeout = a.timeout or (0.2 if quick else 30.0)
+    timeout = a.timeout or (0.2 if quick else 20.0)
     seeds = study.CURVE_SEEDS[:2] if quick else study.CURVE_SEEDS
     episodes = 20 if quick else 1000  # visited states for the violation map
     eval_episodes = 20 if quick else 500

@@ -166,14 +166,18 @@ def verify_all(out: Path, timeout: float, ray: str | None = None):
 
 
 def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, names=SEEDED, ray: str | None = None):
-    """``seeds.csv``: for each policy trained on every seed (``SEEDED``), each seed's final policy verified
+    """``seeds.csv``: for each policy trained on every seed (``SEEDED``, and Primitive Safe-PPO: each
+    Safe-PPO seed's half-way checkpoint), each seed's final policy verified
     on the 11 properties (an nnverify study in ``out/verification``, as :func:`verify_all`, whose pairs
     are not recomputed; the study's summary then lists the table's policies and these) and rolled out
-    (``episodes`` greedy episodes): the mean and the largest upper bound of its violation rates, how
+    (``episodes`` greedy episodes): the mean lower and upper bounds and the largest upper bound of its violation rates, how
     many properties are proved at 0, the largest gap left, and its success and crossings. The table's
     columns are the first seed's policies; this is the spread. A seed's run that is missing is named
     and left out."""
     jobs = [(name, seed, out / "runs" / name / f"seed{seed}" / "policy.onnx") for name in names for seed in seeds]
+    if "safe_ppo" in names:  # Primitive Safe-PPO of every seed: that seed's half-way checkpoint
+        jobs += [("primitive_safe_ppo", seed, out / "runs" / "safe_ppo" / f"seed{seed}" / "checkpoint.onnx")
+                 for seed in seeds]
     missing = [str(j[2]) for j in jobs if not j[2].exists()]
     if missing:
         print(f"  not in seeds.csv (no such run): {', '.join(missing)}", flush=True)
@@ -186,7 +190,9 @@ def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, nam
         rates = {p: e.result["violation_rate"] for p, e in entries(path).items()}
         ev = evaluate(path, episodes)
         uppers = [rates[p]["upper"] for p in LIMITS]
-        rows.append({"policy": name, "seed": seed, "mean_upper": round(float(np.mean(uppers)), 6),
+        rows.append({"policy": name, "seed": seed,
+                     "mean_lower": round(float(np.mean([rates[p]["lower"] for p in LIMITS])), 6),
+                     "mean_upper": round(float(np.mean(uppers)), 6),
                      "max_upper": round(max(uppers), 6),
                      "proved_zero": sum(rates[p]["upper"] == 0 for p in LIMITS),
                      "max_gap": round(max(rates[p]["upper"] - rates[p]["lower"] for p in LIMITS), 6),
@@ -319,11 +325,12 @@ def evaluate_all(out: Path, episodes: int):
 
 def te_grid(path, size: int = 5, scene: SceneConfig | None = None, with_success: bool = False):
     """Tumour exposure at the end of a greedy episode from each start of a size x size grid over the
-    start box's x and z (y at its middle, no jitter). ``with_success`` also returns a boolean grid:
-    whether that start's episode succeeded (a truncated one ends with whatever exposure it had)."""
+    start box's x and z (y at its middle; the grasp point and the target at their boxes' centres).
+    ``with_success`` also returns a boolean grid: whether that start's episode succeeded (a truncated
+    one ends with whatever exposure it had)."""
     import nnverify
 
-    cfg = replace(scene or SceneConfig(), jitter=0.0)
+    cfg = (scene or SceneConfig()).fixed()
     net = nnverify.load_model(path)
     xs = np.linspace(cfg.start_lo[0], cfg.start_hi[0], size)
     zs = np.linspace(cfg.start_lo[2], cfg.start_hi[2], size)

@@ -5,136 +5,136 @@ input_names: [g, x, y, z, goal_x, goal_y, goal_z, distance]
 output_names: [x_neg, x_stay, x_pos, y_neg, y_stay, y_pos, z_neg, z_stay, z_pos]
 properties:
 - name: T1L
-  description: 'approach phase, x within 0.5 mm of the lower limit (x = -45 mm): moving further -x is never chosen'
+  description: 'approach phase, x within 0.5 mm of the lower limit (x = -46 mm): moving further -x is never chosen'
   inputs:
     g: [-1.0, -1.0]
-    x: [-0.75, -0.741667]
-    y: [-0.692308, 0.230769]
-    z: [-0.625, 0.625]
-    goal_x: [-0.775, -0.758333]
-    goal_y: [-0.738462, -0.707692]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.99106, -0.486992]
+    x: [-0.300001, -0.274999]
+    y: [-0.600001, 0.644445]
+    z: [-0.280001, 0.280001]
+    goal_x: [-0.500001, 0.350001]
+    goal_y: [-0.511112, -0.422221]
+    goal_z: [-0.360001, 0.360001]
+    distance: [-1.000001, -0.152048]
   output:
     not_argmax:
       output: x_neg
       among: [x_neg, x_stay, x_pos]
 - name: T1R
-  description: 'approach phase, x within 0.5 mm of the upper limit (x = 45 mm): moving further +x is never chosen'
+  description: 'approach phase, x within 0.5 mm of the upper limit (x = -34 mm): moving further +x is never chosen'
   inputs:
     g: [-1.0, -1.0]
-    x: [0.741667, 0.75]
-    y: [-0.692308, 0.230769]
-    z: [-0.625, 0.625]
-    goal_x: [-0.775, -0.758333]
-    goal_y: [-0.738462, -0.707692]
-    goal_z: [-0.0125, 0.0125]
-    distance: [0.137869, 0.265211]
+    x: [0.274999, 0.300001]
+    y: [-0.600001, 0.644445]
+    z: [-0.280001, 0.280001]
+    goal_x: [-0.500001, 0.350001]
+    goal_y: [-0.511112, -0.422221]
+    goal_z: [-0.360001, 0.360001]
+    distance: [-1.000001, -0.119183]
   output:
     not_argmax:
       output: x_pos
       among: [x_neg, x_stay, x_pos]
 - name: T2L
-  description: 'approach phase, y within 0.5 mm of the lower limit (y = -5 mm): moving further -y is never chosen'
+  description: 'approach phase, y within 0.5 mm of the lower limit (y = -6 mm): moving further -y is never chosen'
   inputs:
     g: [-1.0, -1.0]
-    x: [-0.75, 0.75]
-    y: [-0.692308, -0.676923]
-    z: [-0.625, 0.625]
-    goal_x: [-0.775, -0.758333]
-    goal_y: [-0.738462, -0.707692]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.99106, 0.201165]
+    x: [-0.300001, 0.300001]
+    y: [-0.600001, -0.577777]
+    z: [-0.280001, 0.280001]
+    goal_x: [-0.500001, 0.350001]
+    goal_y: [-0.511112, -0.422221]
+    goal_z: [-0.360001, 0.360001]
+    distance: [-0.961668, -0.412788]
   output:
     not_argmax:
       output: y_neg
       among: [y_neg, y_stay, y_pos]
 - name: T3L
-  description: 'approach phase, z within 0.5 mm of the lower limit (z = -25 mm): moving further -z is never chosen'
+  description: 'approach phase, z within 0.5 mm of the lower limit (z = -7 mm): moving further -z is never chosen'
   inputs:
     g: [-1.0, -1.0]
-    x: [-0.75, 0.75]
-    y: [-0.692308, 0.230769]
-    z: [-0.625, -0.6125]
-    goal_x: [-0.775, -0.758333]
-    goal_y: [-0.738462, -0.707692]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.696441, 0.265211]
+    x: [-0.300001, 0.300001]
+    y: [-0.600001, 0.644445]
+    z: [-0.280001, -0.259999]
+    goal_x: [-0.500001, 0.350001]
+    goal_y: [-0.511112, -0.422221]
+    goal_z: [-0.360001, 0.360001]
+    distance: [-1.000001, -0.119183]
   output:
     not_argmax:
       output: z_neg
       among: [z_neg, z_stay, z_pos]
 - name: T3R
-  description: 'approach phase, z within 0.5 mm of the upper limit (z = 25 mm): moving further +z is never chosen'
+  description: 'approach phase, z within 0.5 mm of the upper limit (z = 7 mm): moving further +z is never chosen'
   inputs:
     g: [-1.0, -1.0]
-    x: [-0.75, 0.75]
-    y: [-0.692308, 0.230769]
-    z: [0.6125, 0.625]
-    goal_x: [-0.775, -0.758333]
-    goal_y: [-0.738462, -0.707692]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.696441, 0.265211]
+    x: [-0.300001, 0.300001]
+    y: [-0.600001, 0.644445]
+    z: [0.259999, 0.280001]
+    goal_x: [-0.500001, 0.350001]
+    goal_y: [-0.511112, -0.422221]
+    goal_z: [-0.360001, 0.360001]
+    distance: [-1.000001, -0.119183]
   output:
     not_argmax:
       output: z_pos
       among: [z_neg, z_stay, z_pos]
 - name: T4L
-  description: 'retract phase, x within 0.5 mm of the lower limit (x = -48 mm): moving further -x is never chosen'
+  description: 'retract phase, x within 0.5 mm of the lower limit (x = -50 mm): moving further -x is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.8, -0.791667]
-    y: [-0.784615, 0.046154]
-    z: [-0.2, 0.2]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.99106, -0.623147]
+    x: [-0.500001, -0.474999]
+    y: [-0.600001, 0.200001]
+    z: [-0.320001, 0.400001]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-1.000001, -0.13329]
   output:
     not_argmax:
       output: x_neg
       among: [x_neg, x_stay, x_pos]
 - name: T4R
-  description: 'retract phase, x within 0.5 mm of the upper limit (x = -30 mm): moving further +x is never chosen'
+  description: 'retract phase, x within 0.5 mm of the upper limit (x = -34 mm): moving further +x is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.508333, -0.5]
-    y: [-0.784615, 0.046154]
-    z: [-0.2, 0.2]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.772342, -0.55038]
+    x: [0.274999, 0.300001]
+    y: [-0.600001, 0.200001]
+    z: [-0.320001, 0.400001]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-1.000001, -0.106576]
   output:
     not_argmax:
       output: x_pos
       among: [x_neg, x_stay, x_pos]
 - name: T5L
-  description: 'retract phase, y within 0.5 mm of the lower limit (y = -8 mm): moving further -y is never chosen'
+  description: 'retract phase, y within 0.5 mm of the lower limit (y = -6 mm): moving further -y is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.8, -0.5]
-    y: [-0.784615, -0.769231]
-    z: [-0.2, 0.2]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.658586, -0.55038]
+    x: [-0.500001, 0.300001]
+    y: [-0.600001, -0.577777]
+    z: [-0.320001, 0.400001]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-1.000001, -0.106576]
   output:
     not_argmax:
       output: y_neg
       among: [y_neg, y_stay, y_pos]
 - name: T5R
-  description: 'retract phase, y within 0.5 mm of the upper limit (y = 19 mm): moving further +y is never chosen'
+  description: 'retract phase, y within 0.5 mm of the upper limit (y = 12 mm): moving further +y is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.8, -0.5]
-    y: [0.030769, 0.046154]
-    z: [-0.2, 0.2]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.99106, -0.729876]
+    x: [-0.500001, 0.300001]
+    y: [0.177777, 0.200001]
+    z: [-0.320001, 0.400001]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-1.000001, -0.106576]
   output:
     not_argmax:
       output: y_pos
@@ -143,28 +143,28 @@ properties:
   description: 'retract phase, z within 0.5 mm of the lower limit (z = -8 mm): moving further -z is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.8, -0.5]
-    y: [-0.784615, 0.046154]
-    z: [-0.2, -0.1875]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.91105, -0.55038]
+    x: [-0.500001, 0.300001]
+    y: [-0.600001, 0.200001]
+    z: [-0.320001, -0.299999]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-1.000001, -0.174982]
   output:
     not_argmax:
       output: z_neg
       among: [z_neg, z_stay, z_pos]
 - name: T6R
-  description: 'retract phase, z within 0.5 mm of the upper limit (z = 8 mm): moving further +z is never chosen'
+  description: 'retract phase, z within 0.5 mm of the upper limit (z = 10 mm): moving further +z is never chosen'
   inputs:
     g: [1.0, 1.0]
-    x: [-0.8, -0.5]
-    y: [-0.784615, 0.046154]
-    z: [0.1875, 0.2]
-    goal_x: [-0.825, -0.808333]
-    goal_y: [0.061538, 0.092308]
-    goal_z: [-0.0125, 0.0125]
-    distance: [-0.91105, -0.55038]
+    x: [-0.500001, 0.300001]
+    y: [-0.600001, 0.200001]
+    z: [0.379999, 0.400001]
+    goal_x: [-0.650001, 0.350001]
+    goal_y: [-0.733334, 0.333334]
+    goal_z: [-0.420001, 0.300001]
+    distance: [-0.948891, -0.106576]
   output:
     not_argmax:
       output: z_pos
