@@ -62,6 +62,7 @@ def test_a_state_against_the_ribs_is_inside_the_approach_boxes(tmp_path):
     assert np.all(obs >= b.lower) and np.all(obs <= b.upper)
     assert 0 < b.upper[2] - float(obs[2]) < 2e-6  # outwards by no more than two units of the 6th decimal
 
+
 def test_reproduce_quick_produces_every_file(tmp_path, capsys):
     pytest.importorskip("torch")
     pytest.importorskip("matplotlib")
@@ -93,11 +94,31 @@ def test_reproduce_quick_produces_every_file(tmp_path, capsys):
                                                                for k in (0, 1)}
     # the verification is an nnverify study: its results are kept, and a rerun computes nothing again
     assert (out / "verification" / "summary.csv").stat().st_size > 0
+    # the authors' released shape: its two policies, threshold properties, verification and rollouts
+    tanh = out / "tanh"
+    assert (tanh / "properties.yaml").read_text() == props_file.write(tmp_path / "t.yaml", head="tanh").read_text()
+    with open(tanh / "verification" / "summary.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(study.RELEASED) * 11
+    with open(tanh / "evaluation.csv") as f:
+        assert [r["policy"] for r in csv.DictReader(f)] == list(study.RELEASED)
     capsys.readouterr()
     again = study.verify_all(out, 0.2)
     assert "  0 pairs computed now," in capsys.readouterr().out  # (quick runs share files: fewer than 66)
     assert [(r["policy"], r["property"], r["lower"], r["upper"]) for r in again] == \
         [(r["policy"], r["property"], float(r["lower"]), float(r["upper"])) for r in rows]
+
+
+def test_the_table_rounds_each_bracket_once_from_the_unrounded_bounds():
+    # 1.2502 % rounded to 3 decimals is 1.25, which .1f then rounds to 1.2: the table must show 1.3
+    from examples.retraction import study
+
+    rows = [{"policy": "safe_ppo", "property": p, "lower": 0.00725, "upper": 0.012502} for p in study.LIMITS]
+    table = study.table_markdown(rows, 20)
+    overall = next(line for line in table.splitlines() if line.startswith("| overall"))
+    assert overall.split(" | ")[1].startswith("0.7–1.3 (3.07; ")
+    cmp = {c["row"]: c for c in study.comparison(rows)}
+    assert cmp["overall"]["upper"] == 1.25 and cmp["overall"]["difference"] == -1.82  # the CSV's roundings
+    assert study.comparison(rows, digits=None)[0]["upper"] == 100 * 0.012502
 
 
 def test_the_paper_table_is_transcribed_consistently():

@@ -176,7 +176,7 @@ def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "
     states visited in ``episodes`` greedy episodes lie in the box and in how many of them the policy
     takes the unsafe move. Returns the map and those counts."""
     import nnverify
-    from nnverify.report.maps import plot_map
+    from nnverify.report.maps import UNKNOWN, VIOLATED, plot_map
 
     path = out / "policies" / "safe_ppo.onnx"
     net = nnverify.load_model(path)
@@ -198,11 +198,13 @@ def figure_map(out: Path, plt, episodes: int, timeout: float, prop_name: str = "
     band = seen[in_box(seen, prop)]
     # whether the policy's output at each in-box state lies in the property's unsafe set (the forbidden move)
     unsafe = prop.violates(net(band)) if len(band) else np.zeros(0, dtype=bool)
-    counts = {"visited": len(seen), "in_box": len(band), "unsafe_move": int(unsafe.sum())}
+    counts = {"visited": len(seen), "in_box": len(band), "unsafe_move": int(unsafe.sum()),
+              "violated": vmap.area(VIOLATED), "unknown": vmap.area(UNKNOWN)}
     share = len(band) / max(len(seen), 1)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     plot_map(vmap, axes[0], names=names,
-             title=f"Safe-PPO, {prop_name}: violation map\n(goal_{axis} at its end beyond the limit, the other "
+             title=f"Safe-PPO, {prop_name}: violation map, {100 * counts['violated']:.1f} % violated, "
+                   f"{100 * counts['unknown']:.1f} % unknown\n(goal_{axis} at its end beyond the limit, the other "
                    "inputs at the box centre)\nblack dots: the visited states that lie in the property's box")
     axes[0].title.set_fontsize("medium")
     (x0, x1), (y0, y1) = vmap.extent

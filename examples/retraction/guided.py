@@ -1,7 +1,7 @@
 """Verification-guided training (``train.py --verified``): one step past the paper, clearly not in it.
 
-The paper trains Safe-PPO with a state-based cost and verifies it afterwards; it names using the
-verifier during training as future work. Here, after every PPO update, the actor takes a few extra
+The paper trains Safe-PPO with a state-based cost and verifies it afterwards, offline (its future
+work is running the verifier online, during execution). Here, after every PPO update, the actor takes a few extra
 gradient steps on
 
 * a **hinge on the unsafe move's margin** in each property's input box: for a property "``x_neg`` is

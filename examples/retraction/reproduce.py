@@ -10,7 +10,9 @@ policies), ``runs/<name>/seed<k>/`` (each training run: ONNX, checkpoint, curve)
 ``verification/`` (each (policy, property) result as it is known, and its summary: a rerun verifies only
 what is missing), ``violation_table.md`` and ``.csv``, ``evaluation.csv`` (success, limit crossings and
 tumour exposure over rollouts), ``seeds.csv`` (each seed of the policies trained on four: rates and
-success), ``learning_curves.png``, ``te_heatmap.png`` and ``violation_map.png``. The study is in
+success), ``learning_curves.png``, ``te_heatmap.png`` and ``violation_map.png``; and ``tanh/``, the same for
+Safe-PPO and Unsafe-PPO of the authors' released actor shape (8 -> 128 -> 128 -> 3, tanh outputs; its
+``policies/``, ``runs/``, ``properties.yaml``, ``verification/`` and ``evaluation.csv``). The study is in
 :mod:`.study`, the figures in :mod:`.figures`. Every run is seeded, so the artifacts are reproducible.
 """
 
@@ -59,6 +61,9 @@ def main(argv=None):
     print("every seed of Safe-PPO, Unsafe-PPO and Verified Safe-PPO", flush=True)
     study.seeds_table(out, timeout, eval_episodes, seeds, ray=a.ray)
     figures.draw_all(out, seeds, episodes, timeout)
+    print("the authors' released actor shape (tanh outputs)", flush=True)
+    study.released_all(out, epochs, a.jobs or os.cpu_count() or 1, quick, timeout, eval_episodes,
+                       train=not a.skip_training, ray=a.ray)
     print(f"done in {time.time() - t0:.0f} s: {out}")
 
 

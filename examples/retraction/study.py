@@ -71,11 +71,18 @@ CURVE_SEEDS = (0, 1, 2, 3)
 # ---- training -----------------------------------------------------------------------------------
 
 
+#: the authors' released actor shape (8 -> 128 -> 128 -> 3, tanh outputs), trained for Safe-PPO and
+#: Unsafe-PPO on the first seed into ``out/tanh`` (:func:`released_all`)
+RELEASED = ("safe_ppo", "unsafe_ppo")
+
+
 def _train_one(job):
-    name, seed, epochs, out, quick = job
+    name, seed, epochs, out, quick, *shape = job
     from .train import run
 
     args = replace(Args(), seed=seed, epochs=epochs, penalised=POLICIES[name], verified=name in GUIDED)
+    if shape:
+        args = replace(args, head="tanh", hidden=(128, 128))
     if quick:
         args = replace(args, num_envs=4, steps_per_env=50, update_epochs=2)
     t0 = time.time()
@@ -95,6 +102,30 @@ def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
     for name in POLICIES:
         shutil.copy(out / "runs" / name / f"seed{seeds[0]}" / "policy.onnx", pol / f"{name}.onnx")
     shutil.copy(out / "runs" / "safe_ppo" / f"seed{seeds[0]}" / "checkpoint.onnx", pol / "primitive_safe_ppo.onnx")
+
+
+def released_all(out: Path, epochs: int, jobs: int, quick: bool, timeout: float, episodes: int,
+                 train: bool = True, ray: str | None = None):
+    """The authors' released actor shape, Safe-PPO and Unsafe-PPO on the first seed, in ``out/tanh``:
+    trained (unless ``train`` is False: the policies already in ``out/tanh/policies``), its threshold
+    properties written, verified as the table is, rolled out (``evaluation.csv``)."""
+    tanh = out / "tanh"
+    if train:
+        work = [(name, CURVE_SEEDS[0], epochs, str(tanh / "runs" / name / f"seed{CURVE_SEEDS[0]}"), quick, "tanh")
+                for name in RELEASED]
+        print(f"training the released shape: {len(work)} runs of {epochs} epochs", flush=True)
+        with ProcessPoolExecutor(min(jobs, len(work)), mp_context=get_context("spawn")) as pool:
+            for name, seed, seconds in pool.map(_train_one, work):
+                print(f"  {TITLES[name]} (tanh) seed {seed}: {seconds:.0f} s", flush=True)
+        (tanh / "policies").mkdir(parents=True, exist_ok=True)
+        for name in RELEASED:
+            shutil.copy(tanh / "runs" / name / f"seed{CURVE_SEEDS[0]}" / "policy.onnx", tanh / "policies" / f"{name}.onnx")
+    from . import properties as props_file
+
+    props_file.write(tanh / "properties.yaml", head="tanh")
+    models = [tanh / "policies" / f"{name}.onnx" for name in RELEASED]
+    _verified(tanh, models, timeout, ray)
+    evaluate_all(tanh, episodes, RELEASED)
 
 
 # ---- verification -------------------------------------------------------------------------------
@@ -207,6 +238,8 @@ def seeds_table(out: Path, timeout: float, episodes: int, seeds=CURVE_SEEDS, nam
 
 
 def _pct(lo, hi):
+    """A bracket of fractions as per cent, each end rounded to the nearest 0.1 (once, from the unrounded
+    bound); one number where the two agree to 0.05 %."""
     a, b = f"{100 * lo:.1f}", f"{100 * hi:.1f}"
     return f"{100 * (lo + hi) / 2:.1f}" if hi - lo < 5e-4 or a == b else f"{a}–{b}"
 
@@ -220,10 +253,16 @@ def paper(name, row) -> float | None:
     return values[PAPER_ORDER.index(name)]
 
 
-def comparison(rows):
+def comparison(rows, digits: int | None = 3):
     """Per policy and row of Table II (the 11 properties, the paper's three group averages, the overall
     average): our bracket (per cent), the paper's value and the difference from the paper's value to
-    our bracket (0 when it lies inside). The averages average our lower and our upper bounds."""
+    our bracket (0 when it lies inside, within 0.05 for the paper's printed precision). The averages
+    average our lower and our upper bounds. Every number is computed from the unrounded bounds, then
+    rounded to ``digits`` (bracket) and ``digits - 1`` (difference) decimals; None keeps them unrounded
+    (what the Markdown table rounds, once)."""
+    def keep(x, k):
+        return x if digits is None else round(x, k)
+
     by = {(r["policy"], r["property"]): r for r in rows}
     out = []
     groups = {"group 1": PAPER_GROUPS[0], "group 2": PAPER_GROUPS[1], "group 3": PAPER_GROUPS[2], "overall": LIMITS}
@@ -236,8 +275,8 @@ def comparison(rows):
             if ref is None:
                 diff = None
             else:
-                diff = round(0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref), 2)
-            out.append({"policy": name, "row": row, "lower": round(lo, 3), "upper": round(hi, 3), "paper": ref,
+                diff = keep(0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref), (digits or 1) - 1)
+            out.append({"policy": name, "row": row, "lower": keep(lo, digits), "upper": keep(hi, digits), "paper": ref,
                         "difference": diff})
     return out
 
@@ -252,7 +291,7 @@ def table_markdown(rows, timeout) -> str:
     """Table II laid out as the paper lays it out (a row per property, then the paper's group averages
     and the overall average; a column per policy), each cell ours, then the paper's value and the
     difference from it to our bracket."""
-    cmp = {(c["policy"], c["row"]): c for c in comparison(rows)}
+    cmp = {(c["policy"], c["row"]): c for c in comparison(rows, digits=None)}
     named = _named(rows)
     columns = tuple(dict.fromkeys(n for n in PAPER_ORDER + ORDER if n in named))  # the paper's order, then ours
     head = ["property", *(TITLES[n] for n in columns)]
@@ -268,9 +307,10 @@ def table_markdown(rows, timeout) -> str:
             cells.append(ours if c["paper"] is None else f"{ours} ({c['paper']:g}; {'=' if d == 0 else f'{d:+.1f}'})")
         lines.append("| " + " | ".join(cells) + " |")
     return ("Violation rate (% of the property's input box where the policy chooses the unsafe move): ours, "
-            f"the sound lower–upper bounds of `nnverify check` ({timeout:g} s budget per property; one number "
-            "where they agree to 0.05 %), then in brackets the paper's Table II value and the difference from "
-            "it to our bracket ('=' where the paper's value lies inside it, within 0.05). The group rows "
+            f"the sound lower–upper bounds of `nnverify check` ({timeout:g} s budget per property), each rounded "
+            "to the nearest 0.1 (violation_table.csv has them unrounded; one number where they agree to 0.05 %), "
+            "then in brackets the paper's Table II value and the difference from it to our unrounded bracket "
+            "('=' where the paper's value lies inside it, within 0.05 for its printed precision). The group rows "
             "average over the groups the paper's own averages are over (not the Policy sets of its Table I). "
             "Verified Safe-PPO is not the paper's: Safe-PPO trained with nnverify in the loop "
             "(`train.py --verified`, examples/retraction/guided.py); it has no paper value.\n\n"
@@ -313,12 +353,14 @@ def evaluate(path, episodes: int, seed: int = 0, scene: SceneConfig | None = Non
     return {"success": success / episodes, "crossings": crossings / episodes, "exposure": float(np.mean(exposure))}
 
 
-def evaluate_all(out: Path, episodes: int):
-    """``evaluation.csv``: :func:`evaluate` of each policy in ``out/policies`` over ``episodes`` episodes."""
+def evaluate_all(out: Path, episodes: int, names=None):
+    """``evaluation.csv``: :func:`evaluate` of each policy in ``out/policies`` (those of ``ORDER``, or the
+    ``names`` given) over ``episodes`` episodes."""
+    pairs = zip(ORDER, present(out)) if names is None else ((n, out / "policies" / f"{n}.onnx") for n in names)
     with open(out / "evaluation.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "episodes", "success", "crossings_per_episode", "mean_te"])
-        for name, path in zip(ORDER, present(out)):
+        for name, path in pairs:
             e = evaluate(path, episodes)
             w.writerow([name, episodes, f"{e['success']:.3f}", f"{e['crossings']:.2f}", f"{e['exposure']:.3f}"])
 
