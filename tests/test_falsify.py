@@ -102,3 +102,36 @@ def test_the_clock():
     soon = Clock.started(10.0)
     assert not soon.expired() and 0.9 <= soon.deadline(0.1) - time.perf_counter() <= 1.0
     assert soon.deadline(0.0, least=0.25) - time.perf_counter() <= 0.25
+
+
+def test_a_search_bounded_by_boxes_alone_does_the_same_work_on_any_machine(monkeypatch):
+    # no timeout and max_boxes: neither the falsifier's random restarts nor the batch sizes may follow
+    # the clock, so a machine of any speed gives the same boxes, bounds, estimate and counterexample
+    # (verification-guided training relies on it); two fake clocks with unrelated ticks stand for two
+    # machines, and the search's own random draws (restarts, samples) would differ if the work did
+    from helpers import random_net
+
+    net = random_net(np.random.default_rng(3), [6, 24, 24, 3])
+    prop = Property.of("argmax", Box(-np.ones(6), np.ones(6)), Greater(0, 1), 3)
+    def clock(seed, scale):
+        ticks, now = np.random.default_rng(seed), [0.0]
+
+        def fake():
+            now[0] += float(ticks.exponential(scale))
+            return now[0]
+
+        return fake
+
+    seen = []
+    for fake in (clock(1, 1e-3), clock(2, 1.0)):
+        monkeypatch.setattr(time, "perf_counter", fake)
+        r = verify(net, prop, timeout=None, max_boxes=3000, precision=0, jobs=1)
+        monkeypatch.undo()
+        seen.append(r)
+    a, b = seen
+    assert a.boxes == b.boxes >= 3000 and a.stop_reason == b.stop_reason == StopReason.MAX_BOXES
+    assert (a.violation_rate.lower, a.violation_rate.upper, a.violation_rate.estimate) == \
+        (b.violation_rate.lower, b.violation_rate.upper, b.violation_rate.estimate)
+    assert (a.counterexample is None) == (b.counterexample is None)
+    if a.counterexample is not None:
+        assert np.array_equal(a.counterexample.input, b.counterexample.input)

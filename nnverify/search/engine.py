@@ -78,7 +78,8 @@ class VerifyOptions:
     split: str = "smear"  #: split heuristic, a key of nnverify.search.split.SPLITS (smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown
-    max_boxes: int | None = None  #: stop after bounding this many boxes; None for no limit
+    #: stop after bounding this many boxes; None for no limit (without a timeout, the same work on any machine)
+    max_boxes: int | None = None
     precision: float = 1e-3  #: stop once upper - lower <= precision (0: run until decided)
     decide: bool = False  #: stop at the first confirmed counterexample or the proof
     batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about a second of work)
@@ -220,7 +221,11 @@ class _Search:
 
     def next_batch(self, n, seconds, target: float = 1.0):
         """The next batch size: about ``target`` seconds of work (the cost per box varies with the boxes
-        by orders of magnitude), at most ``batch_size``, and no more than the time left allows."""
+        by orders of magnitude), at most ``batch_size``, and no more than the time left allows. A search
+        bounded by boxes alone (``max_boxes``, no timeout) takes ``batch_size`` boxes a batch instead, so
+        that it does the same work on any machine."""
+        if self.clock.timeout is None and self.opts.max_boxes is not None:
+            return self.memory_batch(self.opts.batch_size)
         per_box = max(seconds, 1e-6) / max(n, 1)
         allowed = target
         remaining = self.clock.remaining()

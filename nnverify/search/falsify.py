@@ -38,6 +38,9 @@ from nnverify.spec.property import Property
 from nnverify.spec.volume import midpoint, uniform
 
 EXACT_TRIES = 16  # candidates per search that floating point cannot confirm, decided exactly
+#: without a timeout, one random restart over the domain per this many boxes examined (with one, a
+#: twentieth of the time): a search bounded by boxes alone then does the same work on any machine
+RESTART_BOXES = 512
 
 
 class Falsifier:
@@ -49,6 +52,8 @@ class Falsifier:
         self.domain, self.rng, self.clock = domain, rng, clock
         self.cex = None
         self.attack_seconds = 0.0  # spent on random restarts over the domain
+        self.restarts = 0  # random restarts over the domain made so far
+        self.examined = 0  # unknown boxes examined so far
         # points evaluated in exact rational arithmetic (nnverify.model.exact): where the network allows, and
         # for every counterexample of a small one
         self.exact_ok = exact.supported(net.layers)
@@ -123,6 +128,7 @@ class Falsifier:
         """The unknown boxes ``[lower, upper]`` of a round: per box, the first unsafe alternative its
         centre lies in, or -1 (for the split heuristic). Until a counterexample is found, violating
         centres and a uniform point of each box are confirmed, then :meth:`falsify` runs."""
+        self.examined += lower.shape[0]
         centres = midpoint(lower, upper)
         y = forward(self.net, centres)
         hit = self.alternative_hit(y)
@@ -147,12 +153,20 @@ class Falsifier:
             if self.cex is not None:
                 return
         # and fresh random restarts over the whole domain, for tiny violated regions far from any small
-        # box, until they have had a twentieth of the time spent so far
-        while self.cex is None and self.attack_seconds <= 0.05 * self.clock.elapsed():
+        # box, until they have had a twentieth of the time spent so far (without a timeout: one per
+        # RESTART_BOXES boxes examined, so that the search does not depend on the machine's speed)
+        while self.cex is None and self.restart_due():
             t0 = time.perf_counter()
             j = int(self.rng.integers(len(self.domain[0])))
             self.attack(self.domain[0][j], self.domain[1][j], starts=128)
             self.attack_seconds += time.perf_counter() - t0
+            self.restarts += 1
+
+    def restart_due(self) -> bool:
+        """Whether another random restart over the domain is due now."""
+        if self.clock.timeout is None:
+            return self.restarts * RESTART_BOXES <= self.examined
+        return self.attack_seconds <= 0.05 * self.clock.elapsed()
 
     def attack(self, lower, upper, starts: int = 64):
         """Projected gradient descent from ``starts`` points of one box; a violation found is confirmed."""
