@@ -113,6 +113,7 @@ def test_a_search_bounded_by_boxes_alone_does_the_same_work_on_any_machine(monke
 
     net = random_net(np.random.default_rng(3), [6, 24, 24, 3])
     prop = Property.of("argmax", Box(-np.ones(6), np.ones(6)), Greater(0, 1), 3)
+
     def clock(seed, scale):
         ticks, now = np.random.default_rng(seed), [0.0]
 

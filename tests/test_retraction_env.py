@@ -1,6 +1,5 @@
 """The kinematic tissue-retraction environment of examples/retraction."""
 
-
 import numpy as np
 import pytest
 

@@ -48,7 +48,6 @@ def test_properties_are_written_from_the_workspace(tmp_path):
     assert inside > 0
 
 
-
 def test_a_state_against_the_ribs_is_inside_the_approach_boxes(tmp_path):
     # the box bounds are written with 6 decimals, rounded outwards: y = 22 mm (the ribs) scales to
     # 0.6444444..., which a bound rounded to the nearest decimal (0.644444) would cut off

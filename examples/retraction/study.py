@@ -77,11 +77,11 @@ RELEASED = ("safe_ppo", "unsafe_ppo")
 
 
 def _train_one(job):
-    name, seed, epochs, out, quick, *shape = job
+    name, seed, epochs, out, quick, released = job
     from .train import run
 
     args = replace(Args(), seed=seed, epochs=epochs, penalised=POLICIES[name], verified=name in GUIDED)
-    if shape:
+    if released:  # the authors' released actor shape
         args = replace(args, head="tanh", hidden=(128, 128))
     if quick:
         args = replace(args, num_envs=4, steps_per_env=50, update_epochs=2)
@@ -90,13 +90,19 @@ def _train_one(job):
     return name, seed, time.time() - t0
 
 
+def _train(work, jobs: int, tag: str = ""):
+    """Train the runs of ``work`` (:func:`_train_one`'s jobs) on up to ``jobs`` processes, printing each
+    run's time (``tag`` after the policy's title)."""
+    with ProcessPoolExecutor(min(jobs, len(work)), mp_context=get_context("spawn")) as pool:
+        for name, seed, seconds in pool.map(_train_one, work):
+            print(f"  {TITLES[name]}{tag} seed {seed}: {seconds:.0f} s", flush=True)
+
+
 def train_all(out: Path, epochs: int, seeds, jobs: int, quick: bool):
-    work = [(name, seed, epochs, str(out / "runs" / name / f"seed{seed}"), quick)
+    work = [(name, seed, epochs, str(out / "runs" / name / f"seed{seed}"), quick, False)
             for name in POLICIES for seed in (seeds if name in SEEDED else seeds[:1])]
     print(f"training {len(work)} runs of {epochs} epochs on {jobs} processes", flush=True)
-    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-        for name, seed, seconds in pool.map(_train_one, work):
-            print(f"  {TITLES[name]} seed {seed}: {seconds:.0f} s", flush=True)
+    _train(work, jobs)
     pol = out / "policies"
     pol.mkdir(parents=True, exist_ok=True)
     for name in POLICIES:
@@ -111,12 +117,10 @@ def released_all(out: Path, epochs: int, jobs: int, quick: bool, timeout: float,
     properties written, verified as the table is, rolled out (``evaluation.csv``)."""
     tanh = out / "tanh"
     if train:
-        work = [(name, CURVE_SEEDS[0], epochs, str(tanh / "runs" / name / f"seed{CURVE_SEEDS[0]}"), quick, "tanh")
+        work = [(name, CURVE_SEEDS[0], epochs, str(tanh / "runs" / name / f"seed{CURVE_SEEDS[0]}"), quick, True)
                 for name in RELEASED]
         print(f"training the released shape: {len(work)} runs of {epochs} epochs", flush=True)
-        with ProcessPoolExecutor(min(jobs, len(work)), mp_context=get_context("spawn")) as pool:
-            for name, seed, seconds in pool.map(_train_one, work):
-                print(f"  {TITLES[name]} (tanh) seed {seed}: {seconds:.0f} s", flush=True)
+        _train(work, jobs, " (tanh)")
         (tanh / "policies").mkdir(parents=True, exist_ok=True)
         for name in RELEASED:
             shutil.copy(tanh / "runs" / name / f"seed{CURVE_SEEDS[0]}" / "policy.onnx", tanh / "policies" / f"{name}.onnx")
@@ -260,8 +264,8 @@ def comparison(rows, digits: int | None = 3):
     average our lower and our upper bounds. Every number is computed from the unrounded bounds, then
     rounded to ``digits`` (bracket) and ``digits - 1`` (difference) decimals; None keeps them unrounded
     (what the Markdown table rounds, once)."""
-    def keep(x, k):
-        return x if digits is None else round(x, k)
+    def keep(x, fewer: int = 0):
+        return x if digits is None else round(x, digits - fewer)
 
     by = {(r["policy"], r["property"]): r for r in rows}
     out = []
@@ -275,8 +279,8 @@ def comparison(rows, digits: int | None = 3):
             if ref is None:
                 diff = None
             else:
-                diff = keep(0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref), (digits or 1) - 1)
-            out.append({"policy": name, "row": row, "lower": keep(lo, digits), "upper": keep(hi, digits), "paper": ref,
+                diff = keep(0.0 if lo - 0.05 <= ref <= hi + 0.05 else (lo - ref if ref < lo else hi - ref), fewer=1)
+            out.append({"policy": name, "row": row, "lower": keep(lo), "upper": keep(hi), "paper": ref,
                         "difference": diff})
     return out
 
