@@ -200,3 +200,44 @@ def test_example_policy_rate_converges_and_brackets_sampling():
     assert rate.lower - 0.003 <= frac <= rate.upper + 0.003  # 0.003 is about 4 standard errors
     assert r.status is Status.VIOLATED
     assert verify(net, props["left_of_target_never_left"]).status is Status.VERIFIED
+
+
+def _search(net, prop, **options):
+    from nnverify.search.engine import VerifyOptions, _Search
+
+    search = _Search(net, prop, VerifyOptions(**options).validated(), None)
+    return search, search.run()
+
+
+def test_a_full_frontier_does_not_stop_the_bracket_closing(monkeypatch):
+    """Measuring a violation rate with a frontier too small for the search, the boxes with the least
+    unknown volume wait compact and then are set aside, so the bracket keeps closing about as it does
+    with room to spare (going depth first, as a decision does, it stalled: every later box went to the
+    boxes that matter least). Every bracket holds the sampled rate, and the frontier stays within
+    its limit."""
+    import nnverify.search.engine as engine
+
+    rng = np.random.default_rng(0)
+    net = random_net(rng, [4, 16, 16, 2])
+    prop = Property.of("p", (Box(-np.ones(4), np.ones(4)),), Greater(0, 1), 2)
+    pts = uniform(rng, prop.domain[0].lower, prop.domain[0].upper, 200_000)
+    share = prop.violates(net(pts)).mean()
+    common = dict(timeout=None, max_boxes=30_000, precision=0, jobs=1, batch_size=256)
+    _, roomy = _search(net, prop, **common)
+    monkeypatch.setattr(engine, "PRIOR_BYTES", 1)  # the frontier's full tier: 1024 boxes
+    search, small = _search(net, prop, max_frontier=4000, **common)
+    assert search.frontier.cap == 1024 and search.frontier.limit == 4000 and len(search.frontier) <= 4000
+    assert search.ledger.n_set_aside > 0  # it did overflow
+    for r in (roomy, small):
+        assert r.violation_rate.lower - 0.005 <= share <= r.violation_rate.upper + 0.005
+    assert small.violation_rate.gap <= 1.5 * roomy.violation_rate.gap
+
+
+def test_a_search_whose_last_boxes_were_set_aside_says_so():
+    """Once every box left is at max_depth or was set aside from a full frontier, the search stops
+    with ``memory``, unknown, the set-aside boxes inside the bracket."""
+    prop = Property.of("diag", Box([0, 0], [1, 1]), Greater(0, 1), 2)
+    search, r = _search(identity2(), prop, max_frontier=2, max_depth=10, timeout=None, precision=0, jobs=1)
+    assert r.stop_reason is StopReason.MEMORY and r.status is Status.VIOLATED
+    assert search.ledger.n_set_aside > 0 and len(search.frontier) == 0
+    assert r.violation_rate.lower <= 0.5 <= r.violation_rate.upper

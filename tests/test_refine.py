@@ -152,3 +152,26 @@ def test_frontier_orders_by_key_and_returns_the_real_depth():
     got_lo, _, depth, _ = f.pop(3)
     assert sorted(got_lo[:, 0].tolist()) == [1.0, 2.0, 3.0] and list(depth) == [1, 1, 1]
     assert f.pop(3)[0][:, 0].tolist() == [0.0]
+
+
+def test_a_full_frontier_keeps_its_last_boxes_compact_and_gives_them_back_whole():
+    """Beyond ``cap`` the boxes with the largest keys wait without the leading columns of their rows
+    (a parent's bounds) and come back with ``fill`` there, in key order across both tiers."""
+    fill = np.array([-np.inf, np.inf], np.float32)
+    f = Frontier(1, cap=3, extra=3, spill=3, fill=fill)
+    lo = np.arange(6.0)[:, None]
+    rows = np.hstack([lo, -lo, 10 + lo]).astype(np.float32)  # two prior columns, then a part
+    f.push(lo, lo + 1, np.zeros(6, dtype=int), rows, key=np.array([5, 4, 3, 2, 1, 0]))
+    assert len(f) == 6 and f.full.size == 3 and f.compact.size == 3 and f.limit == 6
+    assert sorted(f.arrays(tail=1)[2][:, 0].tolist()) == [10, 11, 12, 13, 14, 15]
+    got_lo, _, _, ex = f.pop(6)
+    assert got_lo[:, 0].tolist() == [5, 4, 3, 2, 1, 0]  # smallest key first, through both tiers
+    assert np.array_equal(ex[:3], rows[[5, 4, 3]])  # kept whole
+    assert np.array_equal(ex[3:, :2], np.tile(fill, (3, 1))) and ex[3:, 2].tolist() == [12, 11, 10]
+
+
+def test_evict_takes_the_boxes_with_the_largest_keys():
+    f = Frontier(1, cap=100)
+    lo = np.arange(4.0)[:, None]
+    f.push(lo, lo + 1, np.zeros(4, dtype=int), key=np.array([2, 7, 0, 5]))
+    assert f.evict(2)[0][:, 0].tolist() == [1.0, 3.0] and len(f) == 2

@@ -43,8 +43,9 @@ class _State:
     included); they size the rounding-error terms without another pass over the coefficients.
     """
 
-    def __init__(self, Ll, Lu, el, eu, lo, hi, Al, Au):
+    def __init__(self, Ll, Lu, el, eu, lo, hi, Al, Au, inputs: bool = False):
         self.Ll, self.Lu, self.el, self.eu, self.lo, self.hi, self.Al, self.Au = Ll, Lu, el, eu, lo, hi, Al, Au
+        self.inputs = inputs  #: the functions are the inputs themselves (``x_i``, no error): the start
 
 
 def _concretize(F, A, c, r, xa, lower: bool):
@@ -66,6 +67,8 @@ def _lin_dense(layer: Dense, s: _State, box):
     over the box, ``(2 gamma(2k+2) + 10u) (|W| (Al + Au) + |b|) max(max|x|, 1)``, plus the layer's own
     error terms and the underflow of each entry; the old ``el``/``eu`` are carried through ``W+``/``W-``
     (grown by ``gamma``). The concrete bounds are intersected with the interval rule's."""
+    if s.inputs:
+        return _lin_dense_inputs(layer, s)
     c, r, xa = box
     n, d1, k = s.Ll.shape
     m = layer.out_size
@@ -98,6 +101,22 @@ def _lin_dense(layer: Dense, s: _State, box):
     lo, hi = valid(lo, hi)  # an overflow proves nothing: then the interval bounds below decide
     ibp_lo, ibp_hi = IBP[Dense](layer, s.lo, s.hi)
     return _State(Ll, Lu, el, eu, np.fmax(lo, ibp_lo), np.fmin(hi, ibp_hi), spread, spread)
+
+
+def _lin_dense_inputs(layer: Dense, s: _State):
+    """An affine layer on the inputs themselves: its functions are ``W x + b``, the stored numbers
+    (every box the same array, not copied), with no rounding at all; the error terms are the layer's
+    own (fused weights) and the concrete bounds its interval rule's, which bounds this very function
+    (``W c + b -+ |W| r``, rounding charged). ``Al = Au`` bound ``sum_i |W_ji| + |b_j|`` (a rounded sum
+    of d + 1 terms, grown by ``gamma(d + 2)``)."""
+    n, d = s.lo.shape
+    F = np.vstack([layer.W.T, layer.b[None, :]])  # (d + 1, m): the coefficients, then the constant
+    L = np.broadcast_to(F, (n,) + F.shape)
+    zmax = np.maximum(-s.lo, s.hi).max(axis=1, keepdims=True)  # max|x| over the box
+    e = np.broadcast_to((layer.w_err * zmax + layer.b_err) * SLACK, (n, layer.out_size))
+    A = np.broadcast_to((layer.row_sums + np.abs(layer.b)) * (1 + gamma(d + 2)), (n, layer.out_size))
+    lo, hi = IBP[Dense](layer, s.lo, s.hi)
+    return _State(L, L, e, e, lo, hi, A, A)
 
 
 def _lin_relu(layer: ReLU, s: _State, box):
@@ -196,7 +215,7 @@ def linear_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool =
     zeros = np.zeros((n, d))
     ones = np.ones((n, d))
     box = (c, r, xa)
-    s, pre = propagate(layers, LINEAR, _State(eye, eye.copy(), zeros, zeros, lower, upper, ones, ones),
+    s, pre = propagate(layers, LINEAR, _State(eye, eye, zeros, zeros, lower, upper, ones, ones, inputs=True),
                        lambda rule, layer, state: rule(layer, state, box), keep, prior)
     if keep:
         return Bounds(s.lo, s.hi, pre, s.Ll[:, :-1, :])

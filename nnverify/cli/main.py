@@ -316,6 +316,7 @@ def check(model, props, method, split, timeout, max_depth, max_boxes, precision,
 
 _WHY = {StopReason.PRECISION: "--precision reached", StopReason.TIMEOUT: "--timeout reached",
         StopReason.MAX_BOXES: "--max-boxes reached", StopReason.MAX_DEPTH: "--max-depth reached",
+        StopReason.MEMORY: "boxes set aside to bound memory",
         StopReason.INTERRUPTED: "interrupted", StopReason.DECIDED: "--decide: status known"}
 
 

@@ -17,9 +17,12 @@ allows (``fold``; :mod:`nnverify.search.fold`): its rows are restated there, exa
 certified bracket, and counterexamples are still confirmed on the whole network.
 
 A property decided without bounds (nothing unsafe, or an alternative that constrains no output) is
-decided before the first round. Batches are sized to about a second of work (up to ``batch_size``) and
-bounded on every core (:mod:`nnverify.search.parallel`); each child box carries the bounds its parent
-proved (:mod:`nnverify.bounds.prior`).
+decided before the first round. Memory stays bounded (:mod:`nnverify.search.frontier`): a decision goes
+depth first once the frontier is full; a violation rate keeps its last boxes compact and then sets
+aside those with the least unknown volume (:meth:`_Search.set_aside`), unknown for good. Batches are
+sized to about a second of work (up to ``batch_size``) and bounded on every core
+(:mod:`nnverify.search.parallel`); each child box carries the bounds its parent proved
+(:mod:`nnverify.bounds.prior`).
 
 Volumes are shares of the domain (:mod:`nnverify.spec.volume`: the union of the property's boxes, cut into
 disjoint pieces, over its non-degenerate inputs), kept by the :class:`~nnverify.search.ledger.Ledger`:
@@ -65,7 +68,8 @@ from nnverify.search.split import SPLITS, bisect, target_rows
 from nnverify.spec.property import Property
 from nnverify.spec.volume import Domain, midpoint, sides, union
 
-PRIOR_BYTES = 512 << 20  # memory for the bounds the waiting boxes carry; beyond it the search goes depth first
+PRIOR_BYTES = 512 << 20  # memory for the bounds the waiting boxes carry; beyond it, see max_frontier
+SPILL_BYTES = 512 << 20  # memory for the boxes that wait without them, measuring a violation rate (nnverify.search.frontier)
 BATCH_BYTES = 512 << 20  # about the most memory one batch's bounds may take
 EXACT_ANSWERS = {"safe": Status.VERIFIED, "violated": Status.VIOLATED, "unknown": Status.UNKNOWN}  # decide_box's
 
@@ -85,7 +89,9 @@ class VerifyOptions:
     batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about a second of work)
     samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
     seed: int = 0  #: seed of the sampling
-    max_frontier: int = 1 << 20  #: above this many waiting boxes (fewer if their bounds pass PRIOR_BYTES) the search goes depth first
+    #: the most boxes waiting (fewer if their bounds pass PRIOR_BYTES); beyond it a decision goes depth first and a
+    #: violation rate sets the boxes with the least unknown volume aside, unknown for good (nnverify.search.frontier)
+    max_frontier: int = 1 << 22
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.search.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
@@ -157,7 +163,12 @@ class _Search:
         self.pw = width
         width += 2 if self.partial else 0
         cap = opts.max_frontier if width == 0 else min(opts.max_frontier, max(PRIOR_BYTES // (4 * width), 1024))
-        self.frontier = Frontier(net.n_inputs, cap, width)
+        spill, fill = 0, None
+        if not opts.decide and self.prior is not None and self.pw:  # beyond cap, boxes wait without their prior
+            fill = self.prior.root(1)
+            compact = 16 * net.n_inputs + 8 + 4 * (width - self.pw) + 8
+            spill = max(min(opts.max_frontier - cap, SPILL_BYTES // compact), 0)
+        self.frontier = Frontier(net.n_inputs, cap, width, spill, fill)
         self.frontier.push(los, his, 0, None if self.prior is None else self.extra(self.prior.root(los.shape[0])))
         self.box_bytes = _box_bytes(compiled.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width
         self.clock = Clock.started(opts.timeout)
@@ -170,8 +181,8 @@ class _Search:
             pts = self.ledger.estimate_points(self.frontier.arrays(), self.opts.samples)
             # a violating sample is a counterexample too, once confirmed
             hits = None if pts is None else self.falsifier.evaluate(pts, self.clock.deadline(0.05, least=0.25))
-            waiting = self.frontier.arrays(extra=True)
-            parts = waiting[2][:, self.pw:].astype(np.float64) if self.partial else None
+            waiting = self.frontier.arrays(tail=2 if self.partial else 0)
+            parts = waiting[2].astype(np.float64) if self.partial else None
             result = self.ledger.finish(self.prop, waiting[:2], self.falsifier.cex, self.clock.elapsed(),
                                         reason, self.opts.method, self.opts.split, hits, parts)
             return replace(result, folded=self.compiled.folded) if self.compiled.folded else result
@@ -284,6 +295,23 @@ class _Search:
                 self.ledger.add_pending(children[0], children[1], fractions)
         self.ledger.add_safe(lower[safe], upper[safe])
         self.ledger.add_violated(lower[violated], upper[violated])
+        if not self.opts.decide:
+            self.set_aside()
+
+    def set_aside(self):
+        """Measuring a violation rate, the boxes beyond the frontier's limit with the least unknown
+        volume (the largest keys) leave it, unknown for good with their proved parts, as the leaves
+        at ``max_depth`` are: memory stays bounded and the next rounds go on where the unknown volume
+        is (see :mod:`nnverify.search.frontier`)."""
+        over = len(self.frontier) - self.frontier.limit
+        if over <= 0:
+            return
+        lower, upper, _, extra = self.frontier.evict(over)
+        self.ledger.add_leaves(lower, upper, set_aside=True)
+        if self.partial:
+            parts = extra[:, self.pw:].astype(np.float64)
+            self.ledger.drop_pending(lower, upper, parts)
+            self.ledger.add_parts(lower, upper, parts)
 
     def split(self, lower, upper, depth, bounds, unknown, parts=None):
         """The unknown boxes of a round, falsified, then cut in two along the dimension the heuristic

@@ -36,6 +36,7 @@ class Ledger:
         self.boxes = 0  # boxes bounded (or decided without bounds)
         self.safe, self.violated, self.leaves, self.exact = ExactSum(), ExactSum(), ExactSum(), ExactSum()
         self.n_leaves = 0
+        self.n_set_aside = 0  # of the leaves, boxes set aside to bound the frontier's memory (not at max_depth)
         self.n_violated_boxes = 0
         self.n_safe_boxes = 0
         self.floored = False  # some decided box's share was below 2^-1022 and counted as 0
@@ -82,10 +83,13 @@ class Ledger:
             self.kept[kind].append((lower, upper))
         return shares
 
-    def add_leaves(self, lower, upper):
-        """Boxes that stay unknown for good (they cannot be split further)."""
+    def add_leaves(self, lower, upper, set_aside: bool = False):
+        """Boxes that stay unknown for good: they cannot be split further, or (``set_aside``) they left
+        a full frontier."""
         if lower.shape[0] == 0:
             return
+        if set_aside:
+            self.n_set_aside += lower.shape[0]
         shares = self.domain.shares(lower, upper)
         self.leaves.add_all(shares)
         self.n_leaves += lower.shape[0]
@@ -168,13 +172,14 @@ class Ledger:
         """The Result; ``frontier`` holds the boxes still waiting and ``parts`` the fractions of them
         proved (safe, violated; None without partial volumes), ``hits`` says which points of
         :meth:`estimate_points` violate (None: no estimate). A search that ran out of boxes to split
-        while some stayed unknown at ``max_depth`` stopped for that reason, not as decided."""
+        while some stayed unknown at ``max_depth`` stopped for that reason, not as decided (for
+        ``memory`` when some were set aside from a full frontier)."""
         f_lo, f_hi = frontier
         proved_v, proved_s = self._proved_totals(f_lo, f_hi, parts)
         f_share = self.domain.shares(f_lo, f_hi)
         n_unknown = f_lo.shape[0] + self.n_leaves
         if reason is StopReason.DECIDED and self.n_leaves:
-            reason = StopReason.MAX_DEPTH
+            reason = StopReason.MEMORY if self.n_set_aside else StopReason.MAX_DEPTH
         decided = n_unknown == 0
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
