@@ -225,7 +225,8 @@ def test_a_full_frontier_does_not_stop_the_bracket_closing(monkeypatch):
     common = dict(timeout=None, max_boxes=30_000, precision=0, jobs=1, batch_size=256)
     _, roomy = _search(net, prop, **common)
     monkeypatch.setattr(engine, "PRIOR_BYTES", 1)  # the frontier's full tier: 1024 boxes
-    search, small = _search(net, prop, max_frontier=4000, **common)
+    monkeypatch.setattr(engine, "SPILL_BYTES", 2976 * (16 * 4 + 24))  # and 2976 compact ones
+    search, small = _search(net, prop, **common)
     assert search.frontier.cap == 1024 and search.frontier.limit == 4000 and len(search.frontier) <= 4000
     assert search.ledger.n_set_aside > 0  # it did overflow
     for r in (roomy, small):
@@ -233,11 +234,37 @@ def test_a_full_frontier_does_not_stop_the_bracket_closing(monkeypatch):
     assert small.violation_rate.gap <= 1.5 * roomy.violation_rate.gap
 
 
-def test_a_search_whose_last_boxes_were_set_aside_says_so():
+def test_a_search_whose_last_boxes_were_set_aside_says_so(monkeypatch):
     """Once every box left is at max_depth or was set aside from a full frontier, the search stops
     with ``memory``, unknown, the set-aside boxes inside the bracket."""
+    import nnverify.search.engine as engine
+
+    monkeypatch.setattr(engine, "SPILL_BYTES", 0)
     prop = Property.of("diag", Box([0, 0], [1, 1]), Greater(0, 1), 2)
     search, r = _search(identity2(), prop, max_frontier=2, max_depth=10, timeout=None, precision=0, jobs=1)
     assert r.stop_reason is StopReason.MEMORY and r.status is Status.VIOLATED
     assert search.ledger.n_set_aside > 0 and len(search.frontier) == 0
+    assert r.violation_rate.lower <= 0.5 <= r.violation_rate.upper
+
+
+def test_a_ctrl_c_inside_the_frontiers_pop_loses_no_volume(monkeypatch):
+    """A Ctrl-C that lands after boxes left the frontier's stores and before ``pop`` returned takes
+    them with it (the search has not got them yet, so it cannot push them back): the result then
+    counts by volume, so the lost boxes stay unknown (an empty frontier used to read as every box
+    decided: here the bracket [1, 1] for a rate of a half)."""
+    import nnverify.search.frontier as frontier
+
+    take, calls = frontier._Buckets.take, [0]
+
+    def interrupted_take(self, k, n):
+        out = take(self, k, n)
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(frontier._Buckets, "take", interrupted_take)
+    prop = Property.of("diag", Box([0, 0], [1, 1]), Greater(0, 1), 2)
+    r = verify(identity2(), prop, timeout=None, max_boxes=5000, precision=0, jobs=1, batch_size=4)
+    assert r.stop_reason is StopReason.INTERRUPTED
     assert r.violation_rate.lower <= 0.5 <= r.violation_rate.upper

@@ -163,6 +163,7 @@ def test_a_full_frontier_keeps_its_last_boxes_compact_and_gives_them_back_whole(
     rows = np.hstack([lo, -lo, 10 + lo]).astype(np.float32)  # two prior columns, then a part
     f.push(lo, lo + 1, np.zeros(6, dtype=int), rows, key=np.array([5, 4, 3, 2, 1, 0]))
     assert len(f) == 6 and f.full.size == 3 and f.compact.size == 3 and f.limit == 6
+    assert all(c[3].flags.owndata for c in f.compact.all())  # not views that keep the whole rows alive
     assert sorted(f.arrays(tail=1)[2][:, 0].tolist()) == [10, 11, 12, 13, 14, 15]
     got_lo, _, _, ex = f.pop(6)
     assert got_lo[:, 0].tolist() == [5, 4, 3, 2, 1, 0]  # smallest key first, through both tiers
@@ -175,3 +176,11 @@ def test_evict_takes_the_boxes_with_the_largest_keys():
     lo = np.arange(4.0)[:, None]
     f.push(lo, lo + 1, np.zeros(4, dtype=int), key=np.array([2, 7, 0, 5]))
     assert f.evict(2)[0][:, 0].tolist() == [1.0, 3.0] and len(f) == 2
+
+
+def test_a_frontier_past_its_limit_goes_depth_first_only_while_it_is():
+    """(A decision's order, as before the compact tier: the choice is made again for each chunk.)"""
+    f = Frontier(1, cap=2)
+    for k in (0, 5, 4):
+        f.push(np.array([[float(k)]]), np.array([[k + 1.0]]), np.zeros(1, dtype=int), key=np.array([k]))
+    assert f.pop(2)[0][:, 0].tolist() == [5.0, 0.0]

@@ -89,9 +89,10 @@ class VerifyOptions:
     batch_size: int = 4096  #: the most boxes bounded together (batches are sized to about a second of work)
     samples: int = 4096  #: uniform samples for the statistical estimate of the unknown part
     seed: int = 0  #: seed of the sampling
-    #: the most boxes waiting (fewer if their bounds pass PRIOR_BYTES); beyond it a decision goes depth first and a
-    #: violation rate sets the boxes with the least unknown volume aside, unknown for good (nnverify.search.frontier)
-    max_frontier: int = 1 << 22
+    #: the most boxes waiting with their parents' bounds (fewer if those pass PRIOR_BYTES); beyond it a decision goes
+    #: depth first, a violation rate keeps SPILL_BYTES of boxes more without them and then sets the boxes with the
+    #: least unknown volume aside, unknown for good (nnverify.search.frontier)
+    max_frontier: int = 1 << 20
     keep_boxes: bool = False  #: keep the safe, violated and unknown boxes in Result.regions
     complete: bool = False  #: decide boxes left at max_depth exactly (MILP, ReLU networks; see nnverify.search.milp)
     jobs: int | None = None  #: processes that bound each batch (nnverify.search.parallel); None: every core (Linux)
@@ -167,7 +168,7 @@ class _Search:
         if not opts.decide and self.prior is not None and self.pw:  # beyond cap, boxes wait without their prior
             fill = self.prior.root(1)
             compact = 16 * net.n_inputs + 8 + 4 * (width - self.pw) + 8
-            spill = max(min(opts.max_frontier - cap, SPILL_BYTES // compact), 0)
+            spill = SPILL_BYTES // compact
         self.frontier = Frontier(net.n_inputs, cap, width, spill, fill)
         self.frontier.push(los, his, 0, None if self.prior is None else self.extra(self.prior.root(los.shape[0])))
         self.box_bytes = _box_bytes(compiled.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width

@@ -92,23 +92,26 @@ class Frontier:
         while self.spill and self.full.size > self.cap:  # the largest keys move to the compact tier
             k = self.full.end(largest=True)
             lo, hi, dp, ex = self.full.take(k, self.full.size - self.cap)
-            self.compact.put(lo, hi, dp, ex[:, self.fill.size:], np.full(lo.shape[0], k))
+            # (a copy: a view would keep the whole rows, and so the memory, alive)
+            self.compact.put(lo, hi, dp, ex[:, self.fill.size:].copy(), np.full(lo.shape[0], k))
 
     def pop(self, n: int):
-        """Up to ``n`` boxes, as (lower, upper, depth, extra): the smallest keys first, the largest once
+        """Up to ``n`` boxes, as (lower, upper, depth, extra): the smallest keys first, the largest while
         more than ``limit`` boxes wait."""
-        return self._take(n, len(self) > self.limit)
+        return self._take(n, None)
 
     def evict(self, n: int):
         """Up to ``n`` boxes of the largest keys (the least unknown volume), as :meth:`pop` gives them."""
         return self._take(n, True)
 
-    def _take(self, n: int, largest: bool):
+    def _take(self, n: int, largest: bool | None):
+        """Up to ``n`` boxes from the largest keys, the smallest, or (``largest=None``) as :meth:`pop`
+        says, decided again for each chunk."""
         los, his, exs, deps, got = [], [], [], [], 0
-        pick = max if largest else min
         while got < n and len(self):
-            ends = [(k, store) for store in (self.full, self.compact) if (k := store.end(largest)) is not None]
-            k, store = pick(ends, key=lambda e: e[0])
+            big = len(self) > self.limit if largest is None else largest
+            ends = [(k, store) for store in (self.full, self.compact) if (k := store.end(big)) is not None]
+            k, store = (max if big else min)(ends, key=lambda e: e[0])
             lo, hi, dp, ex = store.take(k, n - got)
             if store is self.compact:
                 ex = self._widen(ex)

@@ -180,7 +180,8 @@ class Ledger:
         n_unknown = f_lo.shape[0] + self.n_leaves
         if reason is StopReason.DECIDED and self.n_leaves:
             reason = StopReason.MEMORY if self.n_set_aside else StopReason.MAX_DEPTH
-        decided = n_unknown == 0
+        # interrupted, boxes may have been lost (a Ctrl-C inside the frontier's pop): count by volume then
+        decided = n_unknown == 0 and reason is not StopReason.INTERRUPTED
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
         else:  # V / (V + S) only when no decided share was floored to 0
@@ -199,7 +200,7 @@ class Ledger:
             ci = (lower, lower)
         if cex is not None:
             status = Status.VIOLATED
-        elif n_unknown == 0 and self.n_violated_boxes == 0:
+        elif n_unknown == 0 and self.n_violated_boxes == 0 and (decided or upper == 0.0):
             status = Status.VERIFIED
             lower = upper = estimate = 0.0
             ci = (0.0, 0.0)
