@@ -166,3 +166,14 @@ def test_committed_tanh_head_results_are_the_written_file_and_fold_the_tanh(tmp_
     lo, hi = float(row["lower"]), float(row["upper"])  # docs/retraction.md: 0.2-0.4 %
     assert 0 < lo <= hi < 0.01
     assert r.violation_rate.lower <= hi + 1e-12 and lo <= r.violation_rate.upper + 1e-12
+
+
+def test_the_longer_comparison_gives_the_widest_brackets_the_most_time():
+    from examples.retraction.longer import GAPS_60S, budgets
+
+    for name, gaps in GAPS_60S.items():
+        assert set(gaps) == set(LIMITS)
+        seconds = budgets(name, 3000)
+        assert min(seconds.values()) >= 60 and sum(seconds.values()) >= 3000
+        order = sorted(gaps, key=gaps.get)
+        assert all(seconds[a] <= seconds[b] for a, b in zip(order, order[1:]))
