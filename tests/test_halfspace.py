@@ -103,3 +103,27 @@ def test_many_coefficients_near_the_drop_threshold_keep_a_useful_bound():
         a = np.array([[1.0] + [1.01e-3] * (k - 1)])
         got = fast_shares_below(a, np.array([-0.5]), np.zeros_like(a), np.ones_like(a))[0]
         assert 0.48 < got <= share_below_exact(a[0], -0.5, np.zeros(k), np.ones(k))
+
+
+def test_a_row_bounded_closely_is_not_computed_again_and_loses_nothing(monkeypatch):
+    """A row whose first bound is within CLOSE of its set's share skips the second drop level: the
+    bounds equal those computed with both levels everywhere, up to CLOSE, and stay below the exact
+    share."""
+    import nnverify.spec.halfspace as halfspace
+
+    rng = np.random.default_rng(3)
+    n, d = 400, 9
+    A = rng.normal(size=(n, d)) * rng.choice([1.0, 0.05, 0.003], size=(n, d))
+    A[: n // 4, 1:] = 1.01e-3  # ill-conditioned at the first level: the second is the better bound
+    lower = rng.uniform(-1, 0, size=(n, d))
+    upper = lower + 1.0
+    upper[n // 4:] = lower[n // 4:] + rng.uniform(0.01, 1, size=(n - n // 4, d))
+    C = -(A * (lower + upper) / 2).sum(axis=1) + rng.normal(scale=0.3, size=n)
+    fast = fast_shares_below(A, C, lower, upper)
+    monkeypatch.setattr(halfspace, "CLOSE", -1.0)  # every row computed at both levels
+    both = fast_shares_below(A, C, lower, upper)
+    assert np.all(fast <= both) and np.all(both - fast <= 2 * 1e-9)
+    monkeypatch.setattr(halfspace, "CLOSE", np.inf)  # never computed again: the ill-conditioned rows lose
+    assert np.any(both - fast_shares_below(A, C, lower, upper) > 0.1)
+    for i in range(0, n, 40):
+        assert fast[i] <= share_below_exact(A[i], C[i], lower[i], upper[i])

@@ -137,6 +137,7 @@ def shares_below(A, C, lower, upper, strict=False) -> np.ndarray:
 
 FLOAT_DROPS = (1e-3, 1e-1)  # the float path drops coefficients below these shares of the largest
 FLOAT_DIMS = 10  # and keeps at most this many (2^10 vertices)
+CLOSE = 1e-9  # a row whose bound is within this of its own exact share is not computed again
 
 
 def _subsets(k: int) -> tuple:
@@ -175,7 +176,9 @@ def fast_shares_below(A, C, lower, upper) -> np.ndarray:
     Coefficients below a share of the largest are dropped (their weight moved to the constant): at
     ``FLOAT_DROPS[0]`` and at ``FLOAT_DROPS[1]``, and the larger of the two bounds is kept (many
     coefficients just above a threshold make the vertex sum ill-conditioned; dropping them is then
-    the better bound)."""
+    the better bound). Dropping more coefficients shrinks the set, so a row whose first bound is
+    within ``CLOSE`` of that set's exact share could gain no more than that: it is not computed again
+    (a choice of work, not of soundness: each bound is sound on its own)."""
     A = np.asarray(A, dtype=np.float64)
     n, d = A.shape
     C = np.asarray(C, dtype=np.float64).reshape(n)
@@ -184,11 +187,13 @@ def fast_shares_below(A, C, lower, upper) -> np.ndarray:
     out = np.zeros(n)
     with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
         ok, beta, s, s_err = _prepare(A, C, lower, upper)
-        kept = None
+        kept, loose = None, np.ones(n, dtype=bool)
         for drop in FLOAT_DROPS:
             now = _kept(beta, drop)
-            fresh = ok if kept is None else ok & np.any(now != kept, axis=1)  # the same coefficients: same bound
-            out = np.maximum(out, _shares(fresh, beta, s, s_err, drop))
+            fresh = ok if kept is None else ok & loose & np.any(now != kept, axis=1)  # the same coefficients: same bound
+            got, err = _shares(fresh, beta, s, s_err, drop)
+            out = np.maximum(out, got)
+            loose = fresh & ~(err <= CLOSE)
             kept = now
     return np.where(np.isfinite(out), out, 0.0)
 
@@ -225,15 +230,17 @@ def _kept(beta, drop: float) -> np.ndarray:
     return (beta > 0) & (beta >= drop * beta[:, :1]) & (np.arange(beta.shape[1]) < FLOAT_DIMS)
 
 
-def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
+def _shares(ok, beta, s, s_err, drop: float):
     """The lower bounds of :func:`fast_shares_below` with coefficients below ``drop`` of the largest
-    (and beyond ``FLOAT_DIMS``) moved to the constant (0 for the rows ``ok`` leaves out)."""
+    (and beyond ``FLOAT_DIMS``) moved to the constant (0 for the rows ``ok`` leaves out), and per row
+    how far below the exact share of that smaller set each may be (inf where not computed)."""
     n, d = beta.shape
     keep = _kept(beta, drop)
     dropped = np.where(keep, 0.0, beta).sum(axis=1)
     s = s - dropped
     s_low = np.nextafter(s - (s_err + gamma(d + 2) * (np.abs(s) + dropped)), -np.inf)
     out = np.zeros(n)
+    err = np.full(n, np.inf)
     k_of = keep.sum(axis=1)
     none = ok & (k_of == 0)
     out[none] = np.where(s_low[none] > 0, 1.0, 0.0)
@@ -247,6 +254,8 @@ def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
         total_hi = np.nextafter(bk.sum(axis=1) * (1 + gamma(k)), np.inf)
         out[rows] = np.where(sk >= total_hi, np.where(np.isfinite(sk), 1.0, 0.0), 0.0)  # all or nothing
         inside = (sk > 0) & (sk < total_hi)
+        err[rows[sk <= 0]] = 0.0  # nothing of the set: the bound 0 is its share
+        err[rows[(sk >= total_hi) & np.isfinite(sk)]] = 0.0  # all of it
         if not inside.any():
             continue
         rows, bk, sk, total_hi = rows[inside], bk[inside], sk[inside], total_hi[inside]
@@ -256,6 +265,8 @@ def _shares(ok, beta, s, s_err, drop: float) -> np.ndarray:
         arg = np.where(flip, np.nextafter(total_hi - sk, np.inf), sk)
         F, E = _cdf_bounds(bk, arg, int(k))
         low = np.where(flip, 1.0 - np.nextafter(F + E, np.inf), F - E)
-        low = np.where(np.isfinite(low), low, 0.0)
+        fine = np.isfinite(low)
+        low = np.where(fine, low, 0.0)
         out[rows] = np.clip(np.nextafter(low, -np.inf), 0.0, 1.0)
-    return out
+        err[rows] = np.where(fine, 2 * E + 4 * U, np.inf)
+    return out, err
