@@ -267,4 +267,6 @@ def test_a_ctrl_c_inside_the_frontiers_pop_loses_no_volume(monkeypatch):
     prop = Property.of("diag", Box([0, 0], [1, 1]), Greater(0, 1), 2)
     r = verify(identity2(), prop, timeout=None, max_boxes=5000, precision=0, jobs=1, batch_size=4)
     assert r.stop_reason is StopReason.INTERRUPTED
-    assert r.violation_rate.lower <= 0.5 <= r.violation_rate.upper
+    rate, v = r.violation_rate, r.volumes
+    assert rate.lower <= 0.5 <= rate.upper and rate.ci95 == (rate.lower, rate.upper)
+    assert v["safe"] + v["violated"] + v["unknown"] == pytest.approx(1.0)  # by volume, the lost boxes unknown

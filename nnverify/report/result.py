@@ -22,7 +22,7 @@ class StopReason(str, Enum):
     TIMEOUT = "timeout"  # the time budget ran out
     MAX_BOXES = "max_boxes"  # the box budget ran out
     MAX_DEPTH = "max_depth"  # every box left is at max_depth: no further split
-    MEMORY = "memory"  # every box left is at max_depth or was set aside from a full frontier (max_frontier)
+    MEMORY = "memory"  # every box left is at max_depth or was set aside from a full frontier (SPILL_BYTES)
     INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM
 
 

@@ -167,7 +167,7 @@ class _Search:
         spill, fill = 0, None
         if not opts.decide and self.prior is not None and self.pw:  # beyond cap, boxes wait without their prior
             fill = self.prior.root(1)
-            compact = 16 * net.n_inputs + 8 + 4 * (width - self.pw) + 8
+            compact = 16 * net.n_inputs + 8 + 4 * (width - self.pw) + 8  # lower, upper, depth, parts; 8 to spare
             spill = SPILL_BYTES // compact
         self.frontier = Frontier(net.n_inputs, cap, width, spill, fill)
         self.frontier.push(los, his, 0, None if self.prior is None else self.extra(self.prior.root(los.shape[0])))
@@ -200,8 +200,11 @@ class _Search:
                 inflight = self.frontier.pop(batch)
                 t0 = time.perf_counter()
                 self.step(*inflight)
-                batch = self.next_batch(inflight[0].shape[0], time.perf_counter() - t0)
-                inflight = None
+                seconds, n = time.perf_counter() - t0, inflight[0].shape[0]
+                inflight = None  # committed: from here on an interrupt loses nothing it could push back
+                if not self.opts.decide:
+                    self.set_aside()
+                batch = self.next_batch(n, seconds)
                 if self.progress is not None:
                     self.progress(1.0 - self.ledger.unknown_share(), self.ledger.boxes, self.clock.elapsed())
         except KeyboardInterrupt:
@@ -296,8 +299,6 @@ class _Search:
                 self.ledger.add_pending(children[0], children[1], fractions)
         self.ledger.add_safe(lower[safe], upper[safe])
         self.ledger.add_violated(lower[violated], upper[violated])
-        if not self.opts.decide:
-            self.set_aside()
 
     def set_aside(self):
         """Measuring a violation rate, the boxes beyond the frontier's limit with the least unknown

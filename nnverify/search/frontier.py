@@ -92,8 +92,8 @@ class Frontier:
         while self.spill and self.full.size > self.cap:  # the largest keys move to the compact tier
             k = self.full.end(largest=True)
             lo, hi, dp, ex = self.full.take(k, self.full.size - self.cap)
-            # (a copy: a view would keep the whole rows, and so the memory, alive)
-            self.compact.put(lo, hi, dp, ex[:, self.fill.size:].copy(), np.full(lo.shape[0], k))
+            # (copies: views would keep the whole chunks, and so their memory, alive)
+            self.compact.put(lo.copy(), hi.copy(), dp.copy(), ex[:, self.fill.size:].copy(), np.full(lo.shape[0], k))
 
     def pop(self, n: int):
         """Up to ``n`` boxes, as (lower, upper, depth, extra): the smallest keys first, the largest while

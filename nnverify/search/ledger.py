@@ -180,8 +180,11 @@ class Ledger:
         n_unknown = f_lo.shape[0] + self.n_leaves
         if reason is StopReason.DECIDED and self.n_leaves:
             reason = StopReason.MEMORY if self.n_set_aside else StopReason.MAX_DEPTH
-        # interrupted, boxes may have been lost (a Ctrl-C inside the frontier's pop): count by volume then
-        decided = n_unknown == 0 and reason is not StopReason.INTERRUPTED
+        # interrupted, boxes in flight may have been lost (a Ctrl-C inside the frontier's pop) or counted
+        # twice (pushed back after their round was committed): count by volume then, and let the
+        # statistical interval be the bracket itself
+        interrupted = reason is StopReason.INTERRUPTED
+        decided = n_unknown == 0 and not interrupted
         if decided and self.n_safe_boxes == 0:
             lower = upper = 1.0
         else:  # V / (V + S) only when no decided share was floored to 0
@@ -198,6 +201,8 @@ class Ledger:
                 estimate, ci = base + span * p, (base + span * p_lo, base + span * p_hi)
         elif n_unknown == 0:
             ci = (lower, lower)
+        if interrupted:
+            ci = (lower, upper)
         if cex is not None:
             status = Status.VIOLATED
         elif n_unknown == 0 and self.n_violated_boxes == 0 and (decided or upper == 0.0):
@@ -220,6 +225,8 @@ class Ledger:
                 shares[f"partial_{side}"] = max(proved - whole, 0.0) / total
                 shares[side] = proved / total
             shares["unknown"] = max(unknown.value / total - shares["partial_safe"] - shares["partial_violated"], 0.0)
+        if interrupted:  # by volume (see above)
+            shares["unknown"] = max(1.0 - shares["safe"] - shares["violated"], 0.0)
         if self.complete:
             shares.update(exact_safe=self.exact.value / total, exact_boxes=self.exact_boxes)
         regions = None
