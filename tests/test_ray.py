@@ -342,3 +342,13 @@ def test_check_on_ray_is_check_here(tmp_path, monkeypatch):
     assert results["here"][0][4] == "max_depth"  # not the timeout: the same boxes in both runs
     assert any(s is not None and len(s) == 2 for s in cut)  # batches went to an actor
     assert ray.is_initialized()  # the command left the fixture's cluster as it found it
+
+
+def test_a_long_ray_error_keeps_its_start_and_its_cause():
+    from nnverify.search.ray_pool import _gist
+
+    text = "Initialization failure\n  Traceback " + "frame " * 200 + "RuntimeError: Starting Ray client server failed."
+    got = _gist(text)
+    assert got.startswith("Initialization failure Traceback") and got.endswith("Starting Ray client server failed.")
+    assert len(got) <= 305 and "\n" not in got
+    assert _gist("short\nmessage") == "short message"

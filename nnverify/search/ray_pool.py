@@ -40,6 +40,15 @@ from nnverify.search.pools import check_ray_address
 HELD = 4  #: bound functions and layers an actor keeps, the most recent searches'
 
 
+def _gist(message: str, most: int = 300) -> str:
+    """``message`` on one line, at most about ``most`` characters: its start and its end, where a Ray
+    error that quotes a traceback names the cause."""
+    text = " ".join(message.split())
+    if len(text) <= most:
+        return text
+    return f"{text[:most // 2]} ... {text[-(most // 2):]}"
+
+
 def connect(address: str) -> bool:
     """Join this process to a Ray cluster, unless it is in one already: ``"local"`` starts a cluster on
     this machine (without the dashboard), ``"auto"`` joins the one running here (``ray start --head``),
@@ -52,7 +61,7 @@ def connect(address: str) -> bool:
     try:
         _init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as e:
-        raise OptionsError(f"--ray {address}: cannot reach a Ray cluster ({' '.join(str(e).split())[:300]})") from None
+        raise OptionsError(f"--ray {address}: cannot reach a Ray cluster ({_gist(str(e))})") from None
     return True
 
 
