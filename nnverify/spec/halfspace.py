@@ -244,6 +244,7 @@ def _shares(ok, beta, s, s_err, drop: float):
     k_of = keep.sum(axis=1)
     none = ok & (k_of == 0)
     out[none] = np.where(s_low[none] > 0, 1.0, 0.0)
+    err[none] = 0.0  # no coefficient left: the set is all of the box or none of it, exactly
     for k in np.unique(k_of[ok & (k_of > 0)]):
         rows = np.nonzero(ok & (k_of == k))[0]
         # scaled by a power of two (exact: ldexp), the largest coefficient in [1, 2)
