@@ -7,12 +7,18 @@
                                                        # as VNN-COMP runs it (start-up included)
     python benchmarks/acasxu.py --measure --timeout 60 --only prop_2 --method interval,linear,crown
                                                        # violation-rate gaps vs Monte Carlo, per method
+    python benchmarks/acasxu.py --processes --method alpha --nnenum ~/nnenum --nnenum-python ~/nne/bin/python
+                                                       # and nnenum's own process on each instance right
+                                                       # after ours, side by side (its time, answer, ratio)
 
 Prints one line per instance, with its VNN-COMP answer (sat, unsat, timeout or unknown, as
 nnverify.report.vnncomp.answer gives it), and a summary: solved / correct / wrong / unknown (a timeout
 counts as unknown) and the total time. With --measure it runs the violation-rate mode instead and says
 whether [lower, upper] brackets the Monte Carlo fraction of mc_violation_fraction.csv (within its 95%
-half-width).
+half-width). With --nnenum (a checkout of https://github.com/stanleybak/nnenum, run as its
+vnncomp_scripts/run_instance.sh runs it: `python -m nnenum.nnenum onnx vnnlib timeout result`, BLAS on one
+thread; its dependencies in the interpreter --nnenum-python names) each instance is run by nnenum
+right after nnverify, so both meet the same machine, and the summary counts where each is faster.
 """
 
 from __future__ import annotations
@@ -59,7 +65,7 @@ def run_method(args, rows, folder, mc, method):
                                   jobs=args.jobs)
     tally = {"correct": 0, "wrong": 0, "unknown": 0}
     brackets = {"yes": 0, "no": 0}
-    total, gaps, slowest = 0.0, [], []
+    total, gaps, slowest, against = 0.0, [], [], []
     for r in rows:
         t0 = time.perf_counter()
         if args.processes:
@@ -76,6 +82,10 @@ def run_method(args, rows, folder, mc, method):
         name = f"{r['network'].replace('ACASXU_run2a_', '').replace('_batch_2000', '')} {r['property']}"
         slowest.append((seconds, name))
         line = f"{name:<14} expected {r['expected']:<5} got {answer:<7} {verdict:<7} {seconds:8.2f}s"
+        if args.nnenum:
+            theirs, their_s = nnenum_process(args, folder, r)
+            against.append((name, seconds, their_s, theirs == r["expected"], verdict == "correct"))
+            line += f"  nnenum {theirs:<7} {their_s:8.2f}s  ratio {their_s / seconds:6.2f}"
         if not results:
             print(line, flush=True)
             continue
@@ -100,6 +110,8 @@ def run_method(args, rows, folder, mc, method):
         t = np.array([x for x, _ in slowest])
         print(f"per process: fastest {t.min():.2f} s, median {np.median(t):.2f} s")
     print("slowest: " + ", ".join(f"{n} {t:.1f} s" for t, n in slowest[:5]))
+    if against:
+        print(nnenum_summary(against))
     if args.measure:
         g = np.array(gaps)
         print(f"violation-rate gap upper - lower after at most {args.timeout} s: median {np.median(g):.3g}, "
@@ -121,6 +133,37 @@ def one_process(args, folder, r) -> str:
         subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
         text = out.read_text().split() if out.exists() else ["error"]
         return text[0] if text else "error"
+
+
+def nnenum_process(args, folder, r):
+    """nnenum's VNN-COMP answer and wall time on the instance ``r``, one process as its
+    run_instance.sh starts it (the same timeout as ours)."""
+    import os
+
+    env = dict(os.environ, PYTHONPATH=str(Path(args.nnenum).expanduser() / "src"), OPENBLAS_NUM_THREADS="1",
+               OMP_NUM_THREADS="1")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "result.txt"
+        cmd = [str(Path(args.nnenum_python).expanduser()), "-m", "nnenum.nnenum", str(folder / r["onnx"]),
+               str(folder / r["vnnlib"]), str(args.timeout), str(out)]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
+        seconds = time.perf_counter() - t0
+        text = out.read_text().split() if out.exists() else ["error"]
+    word = text[0] if text else "error"
+    return {"holds": "unsat", "violated": "sat"}.get(word, word), seconds
+
+
+def nnenum_summary(against) -> str:
+    """Totals of both tools over the instances, and where nnenum was faster (by how much)."""
+    ours = sum(a[1] for a in against)
+    theirs = sum(a[2] for a in against)
+    faster = sorted((a for a in against if a[2] < a[1]), key=lambda a: a[2] / a[1])
+    lines = [f"nnenum: {sum(a[3] for a in against)} of {len(against)} correct in {theirs:.1f} s; nnverify "
+             f"{sum(a[4] for a in against)} correct in {ours:.1f} s (nnenum / nnverify {theirs / ours:.2f}x)",
+             f"nnenum faster on {len(faster)} of {len(against)}"
+             + (": " + ", ".join(f"{n} {t:.2f} s against {o:.2f} s" for n, o, t, *_ in faster[:12]) if faster else "")]
+    return "\n".join(lines)
 
 
 def run(args):
@@ -147,6 +190,8 @@ def main():
     ap.add_argument("--measure", action="store_true", help="violation-rate mode instead of --decide")
     ap.add_argument("--processes", action="store_true", help="one nnverify process per instance (start-up included)")
     ap.add_argument("--precision", type=float, default=1e-3)
+    ap.add_argument("--nnenum", default="", help="with --processes: an nnenum checkout to run on each instance too")
+    ap.add_argument("--nnenum-python", default=sys.executable, help="the interpreter with nnenum's dependencies")
     sys.exit(run(ap.parse_args()))
 
 
