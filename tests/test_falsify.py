@@ -11,8 +11,10 @@ from nnverify.model.network import Dense, Network, Tanh
 from nnverify.search.clock import Clock
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.falsify import EXACT_TRIES, Falsifier
+from nnverify.search.kernel import alternative_hit
 from nnverify.spec import Greater, InRange
 from nnverify.spec.property import Polytope
+from nnverify.spec.volume import midpoint
 
 
 def falsifier(net, prop, seed=0):
@@ -75,8 +77,10 @@ def test_examine_reports_the_alternative_each_centre_lies_in():
     f = falsifier(net, prop)
     lower = np.array([[0.6, 0.0], [0.0, 0.6]])
     upper = np.array([[1.0, 0.4], [0.4, 1.0]])
-    hit = f.examine(lower, upper)
+    y = midpoint(lower, upper)  # the identity network's outputs at the centres
+    hit = alternative_hit(prop.unsafe, y)
     assert hit.tolist() == [-1, 0]
+    f.examine(lower, upper, y, hit)
     assert f.cex is not None and f.cex.input[0] <= f.cex.input[1]
 
 

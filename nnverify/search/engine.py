@@ -20,8 +20,9 @@ A property decided without bounds (nothing unsafe, or an alternative that constr
 decided before the first round. Memory stays bounded (:mod:`nnverify.search.frontier`): a decision goes
 depth first once the frontier is full; a violation rate keeps its last boxes compact and then sets
 aside those with the least unknown volume (:meth:`_Search.set_aside`), unknown for good. Batches are
-sized to about a second of work (up to ``batch_size``) and bounded on every core
-(:mod:`nnverify.search.parallel`); each child box carries the bounds its parent proved
+sized to about a second of work (up to ``batch_size``) and worked on every core
+(:mod:`nnverify.search.kernel`: bounds, verdicts, cuts and children, in parts by
+:mod:`nnverify.search.parallel`); each child box carries the bounds its parent proved
 (:mod:`nnverify.bounds.prior`).
 
 Volumes are shares of the domain (:mod:`nnverify.spec.volume`: the union of the property's boxes, cut into
@@ -60,11 +61,12 @@ from nnverify.search.clock import Clock
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.falsify import Falsifier
 from nnverify.search.frontier import Frontier
+from nnverify.search.kernel import Kernel, violated_corners
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
 from nnverify.search.partial import proved_fractions
 from nnverify.search.pools import bound_pool, check_executor
-from nnverify.search.split import SPLITS, bisect, target_rows
+from nnverify.search.split import SPLITS
 from nnverify.spec.property import Property
 from nnverify.spec.volume import Domain, midpoint, sides, union
 
@@ -146,8 +148,7 @@ class _Search:
     def __init__(self, net, prop, opts, progress):
         self.prop, self.opts, self.progress = prop, opts, progress
         self.compiled = compiled = CompiledProperty.of(net, prop, folding=opts.fold, exact_safety=opts.complete)
-        self.bound = bound_pool(opts.executor, get_method(opts.method), opts.jobs)
-        self.heuristic = SPLITS[opts.split]
+        method, heuristic = get_method(opts.method), SPLITS[opts.split]
         rng = np.random.default_rng(opts.seed)  # one stream: falsifier, leaf reservoir and estimate draw in turn
         los, his = union(np.array([b.lower for b in prop.domain]), np.array([b.upper for b in prop.domain]),
                          f"property {prop.name!r}")  # disjoint pieces of the union of the property's boxes
@@ -174,10 +175,13 @@ class _Search:
         self.box_bytes = _box_bytes(compiled.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width
         self.clock = Clock.started(opts.timeout)
         self.falsifier = Falsifier(net, prop, compiled, (los, his), rng, self.clock)
+        # the per-box work of each round, on every core (nnverify.search.kernel, nnverify.search.pools)
+        self.work = bound_pool(opts.executor, Kernel(method, compiled, net, prop.unsafe, heuristic, self.scale,
+                                                     self.prior, self.partial, opts.max_depth), opts.jobs)
 
     def run(self) -> Result:
         # inf and NaN are expected at the edges (huge boxes) and handled: they prove nothing
-        with self.bound.limits(), np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
+        with self.work.limits(), np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
             reason = self.search()
             pts = self.ledger.estimate_points(self.frontier.arrays(), self.opts.samples)
             # a violating sample is a counterexample too, once confirmed
@@ -278,16 +282,15 @@ class _Search:
             parts = extra[:, self.pw:].astype(np.float64)
             self.ledger.drop_pending(lower, upper, parts)  # replaced by this round's verdicts
         # in decide mode only proofs of safety need tight bounds: a violation is decided by a point
-        bounds = self.bound(self.compiled.layers, lower, upper, keep=True, upper_needed=not self.opts.decide,
-                            prior=self.prior.unpack(known))
-        safe, violated = self.compiled.classify(bounds.lower, bounds.upper)
+        done = self.work(self.compiled.layers, lower, upper, keep=True, upper_needed=not self.opts.decide,
+                         prior=self.prior.unpack(known), depth=depth)
+        safe, violated = done.safe, done.violated
         unknown = ~(safe | violated)
         if self.falsifier.cex is None and violated.any():  # a violated box's centre, once confirmed, is one
             self.falsifier.confirm(midpoint(lower[violated][:1], upper[violated][:1]))
         children = None
         if unknown.any():
-            children = self.split(lower[unknown], upper[unknown], depth[unknown], bounds, unknown,
-                                  None if parts is None else parts[unknown])
+            children = self.split(lower[unknown], upper[unknown], done, None if parts is None else parts[unknown])
         # commit
         if children is not None:
             key = None
@@ -315,28 +318,21 @@ class _Search:
             self.ledger.drop_pending(lower, upper, parts)
             self.ledger.add_parts(lower, upper, parts)
 
-    def split(self, lower, upper, depth, bounds, unknown, parts=None):
-        """The unknown boxes of a round, falsified, then cut in two along the dimension the heuristic
-        picks (``bounds`` are the whole batch's, ``unknown`` its mask); the boxes that cannot be cut are
-        settled. The children, with the bounds they inherit, or None."""
-        hit = self.falsifier.examine(lower, upper)
-        if not unknown.all():
-            bounds = bounds.select(unknown)
-        targets = target_rows(bounds.lower, bounds.upper, self.compiled.groups, hit)
-        dims = self.heuristic(self.compiled.layers, lower, upper, self.scale, targets, bounds)
-        halves = bisect(lower, upper, depth, dims, self.opts.max_depth)
-        if halves.leaf.any():
-            self.settle(lower, upper, bounds, halves.leaf, parts)
-        if halves.leaf.all():
+    def split(self, lower, upper, done, parts=None):
+        """The unknown boxes of a round (``done``: what the kernel found for the batch), examined by the
+        falsifier; the boxes that cannot be cut are settled. Their halves, with the bounds they inherit,
+        or None."""
+        self.falsifier.examine(lower, upper, done.outputs, done.hit)
+        leaf = done.leaf
+        if leaf.any():
+            self.settle(lower[leaf], upper[leaf], done.leaf_bounds, None if parts is None else parts[leaf])
+        if leaf.all():
             return None
-        parents = bounds.select(~halves.leaf)
-        handed = self.prior.pack(parents.pre)
-        fractions = None
-        if self.partial and parents.affine_lower is not None:  # the parents' affine bounds hold on each half
-            twice = [None if a is None else (np.concatenate([a[0], a[0]]), np.concatenate([a[1], a[1]]))
-                     for a in (parents.affine_lower, parents.affine_upper)]  # the halves' order: see bisect
-            fractions = self.proved_parts(*twice, halves.lower, halves.upper)
-        return halves.lower, halves.upper, halves.depth, self.extra(np.concatenate([handed, handed]), fractions)
+        if self.falsifier.cex is None and self.partial:  # a part proved violated holds a corner that may be one
+            corners = done.corners()
+            if corners.size:
+                self.falsifier.confirm(corners)
+        return done.children()
 
     def proved_parts(self, affine_lower, affine_upper, lower, upper):
         """(n, 2): the fractions of the boxes proved safe and violated by the affine bounds (see
@@ -347,31 +343,32 @@ class _Search:
         safe, violated = proved_fractions(self.compiled.excluding(affine_lower), affine_upper, self.compiled.groups,
                                           lower, upper)
         if self.falsifier.cex is None and affine_upper is not None and np.any(violated > 0):
-            i = np.nonzero(violated > 0)[0][:8]
-            coef = affine_upper[0][i]  # (k, rows, d)
-            corners = np.where(coef > 0, lower[i][:, None, :], upper[i][:, None, :])
+            corners = violated_corners(affine_upper[0], violated, lower, upper)
             self.falsifier.confirm(corners.reshape(-1, lower.shape[1]))
         return np.stack([safe, violated], axis=1)
 
-    def settle(self, lower, upper, bounds, leaf, parts=None):
-        """The boxes ``leaf`` picks, which cannot be cut: a single point is decided exactly (where the
+    def settle(self, lower, upper, bounds, parts=None):
+        """Boxes that cannot be cut (``bounds`` theirs): a single point is decided exactly (where the
         network allows), the others go to the exact check with ``complete`` or stay unknown for good,
         with the parts of them proved (the larger of what they inherited and what their own bounds
         prove)."""
+        left = np.ones(lower.shape[0], dtype=bool)
         if self.falsifier.exact_ok:
-            point = leaf & np.all(lower == upper, axis=1)
+            point = np.all(lower == upper, axis=1)
             if point.any():
                 x = lower[point]
                 bad = self.falsifier.decide_points(x)
                 self.ledger.add_violated(x[bad], x[bad])
                 self.ledger.add_safe(x[~bad], x[~bad])
-                leaf = leaf & ~point
-        if not leaf.any():
+                left = ~point
+        if not left.any():
             return
+        lower, upper, bounds = lower[left], upper[left], bounds.select(left)
+        parts = None if parts is None else parts[left]
         if self.opts.complete:
-            self.decide_exactly(lower[leaf], upper[leaf], bounds.select(leaf), None if parts is None else parts[leaf])
+            self.decide_exactly(lower, upper, bounds, parts)
         else:
-            self.leaves(lower[leaf], upper[leaf], bounds.select(leaf), None if parts is None else parts[leaf])
+            self.leaves(lower, upper, bounds, parts)
 
     def leaves(self, lower, upper, bounds, parts):
         """Boxes unknown for good, with their proved parts (``partial``)."""

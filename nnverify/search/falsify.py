@@ -124,20 +124,18 @@ class Falsifier:
                 if self.cex is not None or self.clock.expired():
                     break
 
-    def examine(self, lower, upper):
-        """The unknown boxes ``[lower, upper]`` of a round: per box, the first unsafe alternative its
-        centre lies in, or -1 (for the split heuristic). Until a counterexample is found, violating
-        centres and a uniform point of each box are confirmed, then :meth:`falsify` runs."""
+    def examine(self, lower, upper, y, hit):
+        """The unknown boxes ``[lower, upper]`` of a round, with the network's outputs ``y`` at their
+        centres and the first unsafe alternative each centre lies in (``hit``, -1 for none; both from
+        :class:`~nnverify.search.kernel.Kernel`). Until a counterexample is found, violating centres and
+        a uniform point of each box are confirmed, then :meth:`falsify` runs."""
         self.examined += lower.shape[0]
         centres = midpoint(lower, upper)
-        y = forward(self.net, centres)
-        hit = self.alternative_hit(y)
         if self.cex is None:
             randoms = uniform(lower, upper, self.rng.random(lower.shape))
             self.confirm(np.concatenate([centres[hit >= 0], randoms]))
         if self.cex is None:
             self.falsify(lower, upper, self.compiled.margins(centres, y))
-        return hit
 
     def falsify(self, lower, upper, margins, k: int = 64, steps: int = 12):
         """A few gradient steps from the centres of the ``k`` most promising unknown boxes of each
@@ -185,13 +183,6 @@ class Falsifier:
         hits = np.concatenate(hits) if hits else np.zeros(0, dtype=bool)
         self.confirm(pts[:hits.size][hits])
         return hits
-
-    def alternative_hit(self, y):
-        """Per output row of ``y``: the first unsafe alternative it lies in, or -1."""
-        hit = np.full(y.shape[0], -1)
-        for k, p in reversed(list(enumerate(self.prop.unsafe))):
-            hit[p.contains(y)] = k
-        return hit
 
     def sample(self, lower, upper, per_box: int):
         """The centre of each box, then ``per_box`` rounds of one uniform point in each."""

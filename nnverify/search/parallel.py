@@ -1,8 +1,10 @@
-"""Bounding a batch of boxes on several cores.
+"""Working a batch of boxes on several cores.
 
-The bounds of a box do not depend on the other boxes of its batch, so a batch is cut into ``jobs``
-equal parts: one is bounded in this process while worker processes bound the others, and the results
-are put back together in order. The answer is the one a single process computes (up to the
+What a round computes for a box (its bounds, verdict, cut and children: :mod:`nnverify.search.kernel`)
+does not depend on the other boxes of its batch, so a batch is cut into ``jobs`` equal parts: one is
+worked in this process while worker processes work the others, and the results are put back together
+in order (each result type's ``concat``: a :class:`~nnverify.bounds.base.Bounds` for a bound method,
+a :class:`~nnverify.search.kernel.Worked` for the kernel). The answer is the one a single process computes (up to the
 summation order BLAS picks for a different number of rows, which the rounding terms cover either
 way), so soundness does not depend on how many cores run.
 
@@ -115,13 +117,14 @@ class PartedBound:
         cuts = np.linspace(0, n, parts + 1).astype(int)
         return list(zip(cuts[:-1], cuts[1:]))
 
-    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    def __call__(self, layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None, depth=None):
         spans = self.spans(lower.shape[0])
         if spans is None:
-            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
-        return self.shared(layers, lower, upper, keep, upper_needed, prior, spans)
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior,
+                           **self.depth_part(depth, 0, lower.shape[0]))
+        return self.shared(layers, lower, upper, keep, upper_needed, prior, spans, depth)
 
-    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans, depth=None):
         """The batch bounded in the parts ``spans``, the first here (each pool's own)."""
         raise NotImplementedError
 
@@ -133,16 +136,23 @@ class PartedBound:
         return out, (time.perf_counter() - t) * n / max(spans[0][1] - spans[0][0], 1)
 
     @staticmethod
+    def depth_part(depth, a, b) -> dict:
+        """The keyword argument ``depth`` for rows ``a:b``, where there is one (a
+        :class:`~nnverify.search.kernel.Kernel`; a bound method takes none)."""
+        return {} if depth is None else {"depth": depth[a:b]}
+
+    @staticmethod
     def prior_part(prior, a, b):
         """Rows ``a:b`` of the bounds known entering the layers (see :mod:`nnverify.bounds.prior`)."""
         return None if prior is None else [None if q is None else (q[0][a:b], q[1][a:b]) for q in prior]
 
     def joined(self, results, started, alone, keep):
-        """The parts' bounds in order; a batch that took longer than 0.9 of ``alone`` (one process, as
-        estimated) counts as a loss, three in a row keep the rest of the search here."""
-        out = Bounds.concat(results)
+        """The parts' results in order (bounds, or a kernel's :class:`~nnverify.search.kernel.Worked`); a
+        batch that took longer than 0.9 of ``alone`` (one process, as estimated) counts as a loss, three
+        in a row keep the rest of the search here."""
+        out = type(results[0]).concat(results)
         self.losses = self.losses + 1 if time.perf_counter() - started > 0.9 * alone else 0
-        return out if keep else Bounds(out.lower, out.upper)
+        return out if keep or not isinstance(out, Bounds) else Bounds(out.lower, out.upper)
 
 
 class ParallelBound(PartedBound):
@@ -158,9 +168,10 @@ class ParallelBound(PartedBound):
         self.fn, self.jobs, self.min_part = fn, jobs, min_part
         self.losses = 0
 
-    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans, depth=None):
         def part(a, b):
-            kw = {"keep": keep, "upper_needed": upper_needed, "prior": self.prior_part(prior, a, b)}
+            kw = {"keep": keep, "upper_needed": upper_needed, "prior": self.prior_part(prior, a, b),
+                  **self.depth_part(depth, a, b)}
             return (layers, lower[a:b], upper[a:b]), kw
 
         from concurrent.futures.process import BrokenProcessPool
@@ -174,7 +185,8 @@ class ParallelBound(PartedBound):
         except Exception:
             shutdown()
             self.losses = 3  # and do not try again in this search
-            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior,
+                           **self.depth_part(depth, 0, lower.shape[0]))
         args, kw = part(*spans[0])
         here, alone = self.first(lambda: self.fn(*args, **kw), spans, lower.shape[0])
         results = [here]

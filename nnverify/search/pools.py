@@ -59,8 +59,8 @@ def check_executor(name):
 
 
 def bound_pool(executor: str, fn, jobs: int | None):
-    """The bound method ``fn`` run over ``jobs`` processes per batch (None: every core of this machine,
-    or every CPU of the Ray cluster)."""
+    """``fn`` (a bound method, or the search's :class:`~nnverify.search.kernel.Kernel`) run over ``jobs``
+    processes per batch (None: every core of this machine, or every CPU of the Ray cluster)."""
     if executor == "ray":
         from nnverify.search.ray_pool import RayBound
 

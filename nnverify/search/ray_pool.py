@@ -1,8 +1,8 @@
-"""Bounding a batch of boxes on the actors of a Ray cluster: the fork pool of
+"""Working a batch of boxes on the actors of a Ray cluster: the fork pool of
 :mod:`nnverify.search.parallel` across machines (``VerifyOptions(executor="ray")``).
 
 :class:`RayBound` has the call interface of :class:`~nnverify.search.parallel.ParallelBound`
-(``bound(layers, lower, upper, keep=..., upper_needed=..., prior=...)`` and ``limits()``), so the
+(``bound(layers, lower, upper, keep=..., upper_needed=..., prior=..., depth=...)`` and ``limits()``), so the
 search loop does not know which it has, and it cuts a batch into the same parts: ``jobs`` equal parts
 (``jobs=None``: the CPUs of the cluster), the first bounded in this process while actors bound the
 others. With the same ``jobs`` the bounds are the fork pool's, bit for bit: the same function on the
@@ -13,7 +13,8 @@ The actors, one CPU each and spread over the nodes, live in one pool per driver 
 session, started on first use and reused by every later search (:func:`shutdown` stops them and
 frees their CPUs). A search's bound function and layers are put in the object store once; each actor
 is handed them before its first part, and keeps them (:data:`HELD` searches' worth), so a batch sends
-boxes and the bounds their parents proved, and receives bounds, nothing else.
+boxes, their depths and the bounds their parents proved, and receives what the search's kernel made of
+them (:mod:`nnverify.search.kernel`: bounds, verdicts and children), nothing else.
 
 Faults are normal: a part whose actor died (its process or its node: ``RayActorError``) or that failed
 in any other way is redone on an actor that answered in this batch, or in this process when none did
@@ -96,9 +97,10 @@ class _Worker:
         while len(self.held) > HELD:
             self.held.pop(next(iter(self.held)))
 
-    def bound(self, token, lower, upper, keep, upper_needed, prior):
+    def bound(self, token, lower, upper, keep, upper_needed, prior, depth=None):
         fn, layers = self.held[token]
-        return fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        extra = {} if depth is None else {"depth": depth}
+        return fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **extra)
 
 
 _Actor = ray.remote(num_cpus=1, max_restarts=0, scheduling_strategy="SPREAD")(_Worker)
@@ -162,9 +164,10 @@ class RayBound(PartedBound):
         self.token = uuid.uuid4().hex
         self.layers, self.ref = None, None
 
-    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans):
+    def shared(self, layers, lower, upper, keep, upper_needed, prior, spans, depth=None):
         def part(a, b):
-            return lower[a:b], upper[a:b], keep, upper_needed, self.prior_part(prior, a, b)
+            return (lower[a:b], upper[a:b], keep, upper_needed, self.prior_part(prior, a, b),
+                    None if depth is None else depth[a:b])
 
         t0 = time.perf_counter()
         try:
@@ -172,7 +175,7 @@ class RayBound(PartedBound):
             refs = [m.actor.bound.remote(self.token, *part(a, b)) for m, (a, b) in zip(members, spans[1:])]
         except RayError:  # no cluster to send to: this search stays here
             self.losses = 3
-            return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+            return self._here(layers, part(0, lower.shape[0]))
         try:
             here, alone = self.first(lambda: self._here(layers, part(*spans[0])), spans, lower.shape[0])
             results = [here, *self._collect(layers, refs, members, spans[1:], part)]
@@ -222,5 +225,6 @@ class RayBound(PartedBound):
         return out
 
     def _here(self, layers, args):
-        lower, upper, keep, upper_needed, prior = args
-        return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior)
+        lower, upper, keep, upper_needed, prior, depth = args
+        extra = {} if depth is None else {"depth": depth}
+        return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **extra)
