@@ -64,8 +64,11 @@ def test_a_batch_worked_in_parts_is_the_batch_worked_whole(rng):
 def test_one_process_and_two_give_the_same_violation_rate(rng):
     net = random_net(rng, [3, 24, 24, 3])
     prop = Property.of("g", (Box([-1, -1, -1], [1, 1, 1]),), Greater(0, 1), 3)
-    runs = [verify(net, prop, VerifyOptions(timeout=None, max_boxes=20_000, precision=0, jobs=j)) for j in (1, 2)]
-    (one, two) = runs
-    assert one.boxes == two.boxes > 10_000
-    assert one.violation_rate == two.violation_rate and one.volumes == two.volumes
-    assert 0 < one.violation_rate.lower < one.violation_rate.upper < 1
+    one, two = (verify(net, prop, VerifyOptions(timeout=None, max_boxes=20_000, precision=0, jobs=j)) for j in (1, 2))
+    assert one.boxes > 10_000 and 0 < one.violation_rate.lower < one.violation_rate.upper < 1
+    # the same search, unless a centre's float output differs in its last bit between the part sizes
+    # and steers a cut elsewhere (docs/soundness.md, "Several cores"): then both brackets still hold the
+    # true rate (so they overlap) and close about as far
+    if (one.violation_rate, one.volumes, one.boxes) != (two.violation_rate, two.volumes, two.boxes):
+        a, b = one.violation_rate, two.violation_rate
+        assert a.lower <= b.upper and b.lower <= a.upper and 0.8 < a.gap / b.gap < 1.25

@@ -61,10 +61,9 @@ from nnverify.search.clock import Clock
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.falsify import Falsifier
 from nnverify.search.frontier import Frontier
-from nnverify.search.kernel import Kernel, violated_corners
+from nnverify.search.kernel import Kernel, proved_parts, violated_corners
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
-from nnverify.search.partial import proved_fractions
 from nnverify.search.pools import bound_pool, check_executor
 from nnverify.search.split import SPLITS
 from nnverify.spec.property import Property
@@ -340,12 +339,11 @@ class _Search:
         where a part is proved violated and no counterexample is known yet, the corners of the box that
         minimise each upper affine bound are tried (one of them lies in the part, for a one-row
         alternative)."""
-        safe, violated = proved_fractions(self.compiled.excluding(affine_lower), affine_upper, self.compiled.groups,
-                                          lower, upper)
-        if self.falsifier.cex is None and affine_upper is not None and np.any(violated > 0):
-            corners = violated_corners(affine_upper[0], violated, lower, upper)
+        parts = proved_parts(self.compiled, affine_lower, affine_upper, lower, upper)
+        if self.falsifier.cex is None and affine_upper is not None and np.any(parts[:, 1] > 0):
+            corners = violated_corners(affine_upper[0], parts[:, 1], lower, upper)
             self.falsifier.confirm(corners.reshape(-1, lower.shape[1]))
-        return np.stack([safe, violated], axis=1)
+        return parts
 
     def settle(self, lower, upper, bounds, parts=None):
         """Boxes that cannot be cut (``bounds`` theirs): a single point is decided exactly (where the

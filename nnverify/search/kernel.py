@@ -12,8 +12,9 @@ together in the order one process would have given. What needs the search's stat
 search: the ledger, the frontier, the falsifier's confirmations and attacks, and the boxes that
 cannot be cut (settled there, with the bounds :class:`Worked` keeps for them).
 
-Measuring a violation rate, the half-space shares of the children were a quarter of the time of a
-search and ran in one process while the pool bounded the next parts (docs/benchmarks.md).
+Before, only the bounds ran in the pool: measuring a violation rate, the rest (the children's
+half-space shares alone are a quarter of a search on the retraction policies) ran in one process
+while the workers waited, and two cores bounded hardly more boxes than one (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -28,6 +29,14 @@ from nnverify.model.network import forward
 from nnverify.search.partial import proved_fractions
 from nnverify.search.split import bisect, target_rows
 from nnverify.spec.volume import midpoint
+
+
+def proved_parts(compiled, affine_lower, affine_upper, lower, upper):
+    """(n, 2): lower bounds of the fractions of the boxes proved safe and proved violated by the affine
+    bounds of their margin rows (:func:`nnverify.search.partial.proved_fractions`, the rows lowered by
+    ``compiled``'s slack)."""
+    return np.stack(proved_fractions(compiled.excluding(affine_lower), affine_upper, compiled.groups, lower, upper),
+                    axis=1)
 
 
 def alternative_hit(unsafe, y):
@@ -101,8 +110,9 @@ class Worked:
 @dataclass(frozen=True, eq=False)
 class Kernel:
     """The per-box work of a round (see the module docstring), as a function of a batch's rows with
-    the call of a bound method (``layers, lower, upper, keep, upper_needed, prior``) plus ``depth``.
-    Pickled to the workers of a pool: every field is data or a module-level function."""
+    the call of a bound method (``layers, lower, upper, keep, upper_needed, prior``) plus the boxes'
+    ``depth`` (required); ``keep`` has no effect (the work needs the bounds kept). Pickled to the
+    workers of a pool: every field is data or a module-level function."""
 
     bound: object  #: the bound method (a value of nnverify.bounds.METHODS)
     compiled: object  #: the CompiledProperty
@@ -114,8 +124,8 @@ class Kernel:
     partial: bool  #: compute the proved parts of each half
     max_depth: int
 
-    def __call__(self, layers, lower, upper, keep: bool = True, upper_needed: bool = True, prior=None,
-                 depth=None) -> Worked:
+    def __call__(self, layers, lower, upper, keep: bool = True, upper_needed: bool = True, prior=None, *,
+                 depth) -> Worked:
         bounds = self.bound(layers, lower, upper, keep=True, upper_needed=upper_needed, prior=prior)
         safe, violated = self.compiled.classify(bounds.lower, bounds.upper)
         unknown = ~(safe | violated)
@@ -144,8 +154,7 @@ class Kernel:
             if parents.affine_lower is not None:  # the parents' affine bounds hold on each half
                 twice = [None if a is None else (np.concatenate([a[0], a[0]]), np.concatenate([a[1], a[1]]))
                          for a in (parents.affine_lower, parents.affine_upper)]  # the halves' order: see bisect
-                fractions = np.stack(proved_fractions(self.compiled.excluding(twice[0]), twice[1],
-                                                      self.compiled.groups, halves.lower, halves.upper), axis=1)
+                fractions = proved_parts(self.compiled, *twice, halves.lower, halves.upper)
                 if twice[1] is not None:
                     corners = [violated_corners(twice[1][0][s], fractions[s, 1], halves.lower[s], halves.upper[s])
                                for s in (slice(0, k), slice(k, 2 * k))]

@@ -100,7 +100,8 @@ atexit.register(shutdown)
 
 
 class PartedBound:
-    """What every pool that cuts a batch into parts shares (:class:`ParallelBound` here,
+    """What every pool that cuts a batch into parts (and runs ``fn``, a bound method or a
+    :class:`~nnverify.search.kernel.Kernel`, on each) shares (:class:`ParallelBound` here,
     :class:`~nnverify.search.ray_pool.RayBound` on a cluster): the BLAS limit, the cuts, each part's
     arguments, and the rule that stops sharing when it does not pay. Subclasses set ``fn``, ``jobs``,
     ``min_part`` and ``losses``."""
@@ -125,7 +126,7 @@ class PartedBound:
         return self.shared(layers, lower, upper, keep, upper_needed, prior, spans, depth)
 
     def shared(self, layers, lower, upper, keep, upper_needed, prior, spans, depth=None):
-        """The batch bounded in the parts ``spans``, the first here (each pool's own)."""
+        """The batch worked in the parts ``spans``, the first here (each pool's own)."""
         raise NotImplementedError
 
     @staticmethod
@@ -156,13 +157,14 @@ class PartedBound:
 
 
 class ParallelBound(PartedBound):
-    """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` processes per batch; batches
-    of fewer than ``2 * min_part`` boxes stay in this process.
+    """``fn`` (a bound method of :mod:`nnverify.bounds`, or the search's
+    :class:`~nnverify.search.kernel.Kernel`) run over ``jobs`` processes per batch; batches of fewer
+    than ``2 * min_part`` boxes stay in this process.
 
-    It checks that this pays: the part bounded here, times the number of parts, is what one process
-    would have taken. After three batches in a row that took longer than 0.9 of that (the boxes and
-    bounds sent between processes cost more than the work they share: cheap methods such as
-    ``interval``), the rest of the search stays in this process."""
+    It checks that this pays: the part worked here, times the number of parts, is what one process
+    would have taken. After three batches in a row that took longer than 0.9 of that (what is sent
+    between processes costs more than the work they share: cheap methods such as ``interval``), the
+    rest of the search stays in this process."""
 
     def __init__(self, fn, jobs: int, min_part: int = 64):
         self.fn, self.jobs, self.min_part = fn, jobs, min_part

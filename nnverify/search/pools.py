@@ -1,10 +1,11 @@
-"""What bounds a search's batches, chosen by name (``VerifyOptions.executor``):
+"""What works a search's batches (its :class:`~nnverify.search.kernel.Kernel`: the bounds and the rest of
+each box's work), chosen by name (``VerifyOptions.executor``):
 
 * ``fork``, the default: processes of this machine (:class:`~nnverify.search.parallel.ParallelBound`);
 * ``ray``: actors of a Ray cluster (:class:`~nnverify.search.ray_pool.RayBound`; Ray is an optional
   extra, ``pip install 'nnverify[ray]'``, imported only here and only when asked for).
 
-Both take the same calls and cut a batch into the same parts, so they give the same bounds.
+Both take the same calls and cut a batch into the same parts, so they give the same results.
 """
 
 from __future__ import annotations

@@ -2,16 +2,16 @@
 :mod:`nnverify.search.parallel` across machines (``VerifyOptions(executor="ray")``).
 
 :class:`RayBound` has the call interface of :class:`~nnverify.search.parallel.ParallelBound`
-(``bound(layers, lower, upper, keep=..., upper_needed=..., prior=..., depth=...)`` and ``limits()``), so the
-search loop does not know which it has, and it cuts a batch into the same parts: ``jobs`` equal parts
-(``jobs=None``: the CPUs of the cluster), the first bounded in this process while actors bound the
-others. With the same ``jobs`` the bounds are the fork pool's, bit for bit: the same function on the
-same parts. It keeps the fork pool's rule too: after three batches in a row that took longer than
-0.9 of what one process would have taken, the rest of the search stays in this process.
+(``bound(layers, lower, upper, keep=..., upper_needed=..., prior=..., depth=...)`` and ``limits()``),
+so the search loop does not know which it has, and it cuts a batch into the same parts: ``jobs`` equal
+parts (``jobs=None``: the CPUs of the cluster), the first worked in this process while actors work the
+others. With the same ``jobs`` the results are the fork pool's: the same function on the same parts.
+It keeps the fork pool's rule too: after three batches in a row that took longer than 0.9 of what one
+process would have taken, the rest of the search stays in this process.
 
 The actors, one CPU each and spread over the nodes, live in one pool per driver process and Ray
 session, started on first use and reused by every later search (:func:`shutdown` stops them and
-frees their CPUs). A search's bound function and layers are put in the object store once; each actor
+frees their CPUs). A search's function (its kernel) and layers are put in the object store once; each actor
 is handed them before its first part, and keeps them (:data:`HELD` searches' worth), so a batch sends
 boxes, their depths and the bounds their parents proved, and receives what the search's kernel made of
 them (:mod:`nnverify.search.kernel`: bounds, verdicts and children), nothing else.
@@ -152,8 +152,9 @@ def shutdown():
 
 
 class RayBound(PartedBound):
-    """A bound method ``fn`` (see :mod:`nnverify.bounds`) run over ``jobs`` parts per batch, all but the
-    first on Ray actors; batches of fewer than ``2 * min_part`` boxes stay in this process. See the
+    """``fn`` (a bound method of :mod:`nnverify.bounds`, or the search's
+    :class:`~nnverify.search.kernel.Kernel`) run over ``jobs`` parts per batch, all but the first on Ray
+    actors; batches of fewer than ``2 * min_part`` boxes stay in this process. See the
     module docstring."""
 
     def __init__(self, fn, jobs: int | None = None, min_part: int = 64):
