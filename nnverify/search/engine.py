@@ -52,7 +52,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nnverify.bounds import get_method
-from nnverify.bounds.prior import Prior, to_float32
+from nnverify.bounds.prior import Prior
 from nnverify.errors import OptionsError
 from nnverify.model.load import load_model
 from nnverify.model.network import Dense
@@ -61,7 +61,7 @@ from nnverify.search.clock import Clock
 from nnverify.search.compiled import CompiledProperty
 from nnverify.search.falsify import Falsifier
 from nnverify.search.frontier import Frontier
-from nnverify.search.kernel import Kernel, proved_parts, violated_corners
+from nnverify.search.kernel import Kernel, frontier_rows, proved_parts, violated_corners
 from nnverify.search.ledger import Ledger
 from nnverify.search.milp import decide_box, require_supported
 from nnverify.search.pools import bound_pool, check_executor
@@ -170,7 +170,8 @@ class _Search:
             compact = 16 * net.n_inputs + 8 + 4 * (width - self.pw) + 8  # lower, upper, depth, parts; 8 to spare
             spill = SPILL_BYTES // compact
         self.frontier = Frontier(net.n_inputs, cap, width, spill, fill)
-        self.frontier.push(los, his, 0, None if self.prior is None else self.extra(self.prior.root(los.shape[0])))
+        self.frontier.push(los, his, 0, None if self.prior is None else
+                           frontier_rows(self.prior.root(los.shape[0]), None, self.partial))
         self.box_bytes = _box_bytes(compiled.layers, net.n_inputs, opts.method) + 16 * net.n_inputs + 4 * width
         self.clock = Clock.started(opts.timeout)
         self.falsifier = Falsifier(net, prop, compiled, (los, his), rng, self.clock)
@@ -263,15 +264,6 @@ class _Search:
         else:
             self.falsifier.confirm(midpoint(lower[:1], upper[:1]))
             self.ledger.add_violated(lower, upper)
-
-    def extra(self, prior_rows, fractions=None):
-        """A frontier row: the packed prior, then (``partial``) the proved fractions, rounded down to
-        float32."""
-        if not self.partial:
-            return prior_rows
-        if fractions is None:
-            fractions = np.zeros((prior_rows.shape[0], 2))
-        return np.concatenate([prior_rows, to_float32(fractions, -1)], axis=1)
 
     def step(self, lower, upper, depth, extra):
         """One round on a batch: bound, classify, falsify and split the unknown boxes, commit."""

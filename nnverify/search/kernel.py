@@ -39,6 +39,17 @@ def proved_parts(compiled, affine_lower, affine_upper, lower, upper):
                     axis=1)
 
 
+def frontier_rows(prior_rows, fractions, partial: bool):
+    """The frontier's row per box: the packed bounds it inherits (``prior_rows``), then, measuring a
+    rate (``partial``), the fractions of it proved safe and violated (n, 2; None for none yet), rounded
+    down to float32."""
+    if not partial:
+        return prior_rows
+    if fractions is None:
+        fractions = np.zeros((prior_rows.shape[0], 2))
+    return np.concatenate([prior_rows, to_float32(fractions, -1)], axis=1)
+
+
 def alternative_hit(unsafe, y):
     """Per output row of ``y``: the index of the first unsafe polytope of ``unsafe`` it lies in, or -1."""
     hit = np.full(y.shape[0], -1)
@@ -133,7 +144,7 @@ class Kernel:
         if not unknown.any():
             none = np.zeros(0, dtype=bool)
             half = Half(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0, dtype=depth.dtype),
-                        np.zeros((0, self.prior.width + (2 if self.partial else 0)), np.float32), np.zeros((0, rows, d)))
+                        frontier_rows(self.prior.root(0), None, self.partial), np.zeros((0, rows, d)))
             return Worked(safe, violated, np.zeros((0, self.net.n_outputs)), np.zeros(0, dtype=np.int64), none,
                           bounds.select(none), half, half)
         lower, upper, depth = lower[unknown], upper[unknown], depth[unknown]
@@ -147,19 +158,17 @@ class Kernel:
         parents = bounds.select(~halves.leaf)
         handed = self.prior.pack(parents.pre)
         k = handed.shape[0]
-        extra = [handed, handed]
-        corners = [np.zeros((0, rows, d))] * 2
-        if self.partial:
-            fractions = np.zeros((2 * k, 2))
-            if parents.affine_lower is not None:  # the parents' affine bounds hold on each half
-                twice = [None if a is None else (np.concatenate([a[0], a[0]]), np.concatenate([a[1], a[1]]))
-                         for a in (parents.affine_lower, parents.affine_upper)]  # the halves' order: see bisect
-                fractions = proved_parts(self.compiled, *twice, halves.lower, halves.upper)
-                if twice[1] is not None:
-                    corners = [violated_corners(twice[1][0][s], fractions[s, 1], halves.lower[s], halves.upper[s])
-                               for s in (slice(0, k), slice(k, 2 * k))]
-            extra = [np.concatenate([handed, to_float32(fractions[s], -1)], axis=1) for s in (slice(0, k), slice(k, 2 * k))]
-        low, high = (Half(halves.lower[s], halves.upper[s], halves.depth[s], extra[j], corners[j])
-                     for j, s in enumerate((slice(0, k), slice(k, 2 * k))))
+        sides = (slice(0, k), slice(k, 2 * k))  # the lower halves, then the upper ones: see bisect
+        fractions, corners = None, [np.zeros((0, rows, d))] * 2
+        if self.partial and parents.affine_lower is not None:  # the parents' affine bounds hold on each half
+            twice = [None if a is None else (np.concatenate([a[0], a[0]]), np.concatenate([a[1], a[1]]))
+                     for a in (parents.affine_lower, parents.affine_upper)]
+            fractions = proved_parts(self.compiled, *twice, halves.lower, halves.upper)
+            if twice[1] is not None:
+                corners = [violated_corners(twice[1][0][s], fractions[s, 1], halves.lower[s], halves.upper[s])
+                           for s in sides]
+        low, high = (Half(halves.lower[s], halves.upper[s], halves.depth[s],
+                          frontier_rows(handed, None if fractions is None else fractions[s], self.partial), corners[j])
+                     for j, s in enumerate(sides))
         return Worked(safe, violated, y, hit, halves.leaf, bounds.select(halves.leaf), low, high)
 

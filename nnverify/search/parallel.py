@@ -99,6 +99,12 @@ def shutdown():
 atexit.register(shutdown)
 
 
+def depth_keyword(depth) -> dict:
+    """The keyword argument ``depth``, where there is one (for a :class:`~nnverify.search.kernel.Kernel`;
+    a bound method takes none)."""
+    return {} if depth is None else {"depth": depth}
+
+
 class PartedBound:
     """What every pool that cuts a batch into parts (and runs ``fn``, a bound method or a
     :class:`~nnverify.search.kernel.Kernel`, on each) shares (:class:`ParallelBound` here,
@@ -138,9 +144,8 @@ class PartedBound:
 
     @staticmethod
     def depth_part(depth, a, b) -> dict:
-        """The keyword argument ``depth`` for rows ``a:b``, where there is one (a
-        :class:`~nnverify.search.kernel.Kernel`; a bound method takes none)."""
-        return {} if depth is None else {"depth": depth[a:b]}
+        """:func:`depth_keyword` for rows ``a:b``."""
+        return depth_keyword(None if depth is None else depth[a:b])
 
     @staticmethod
     def prior_part(prior, a, b):

@@ -35,7 +35,7 @@ from ray.exceptions import RayError, RayTaskError
 from threadpoolctl import threadpool_limits
 
 from nnverify.errors import OptionsError
-from nnverify.search.parallel import PartedBound
+from nnverify.search.parallel import PartedBound, depth_keyword
 from nnverify.search.pools import check_ray_address
 
 HELD = 4  #: bound functions and layers an actor keeps, the most recent searches'
@@ -99,8 +99,7 @@ class _Worker:
 
     def bound(self, token, lower, upper, keep, upper_needed, prior, depth=None):
         fn, layers = self.held[token]
-        extra = {} if depth is None else {"depth": depth}
-        return fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **extra)
+        return fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **depth_keyword(depth))
 
 
 _Actor = ray.remote(num_cpus=1, max_restarts=0, scheduling_strategy="SPREAD")(_Worker)
@@ -227,5 +226,4 @@ class RayBound(PartedBound):
 
     def _here(self, layers, args):
         lower, upper, keep, upper_needed, prior, depth = args
-        extra = {} if depth is None else {"depth": depth}
-        return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **extra)
+        return self.fn(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, **depth_keyword(depth))
