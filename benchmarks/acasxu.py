@@ -185,7 +185,7 @@ def main():
     ap.add_argument("--timeout", type=float, default=116.0, help="seconds per instance")
     ap.add_argument("--method", default="crown", help="bound method, or several separated by commas")
     ap.add_argument("--complete", action="store_true", help="decide boxes left at max depth with the MILP")
-    ap.add_argument("--split", default="smear")
+    ap.add_argument("--split", default="relax")
     ap.add_argument("--jobs", type=int, default=None, help="processes per batch (default: every core)")
     ap.add_argument("--measure", action="store_true", help="violation-rate mode instead of --decide")
     ap.add_argument("--processes", action="store_true", help="one nnverify process per instance (start-up included)")

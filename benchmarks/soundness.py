@@ -1025,7 +1025,7 @@ def verify_options(case, relu_only):
     if rng.random() < 0.15:
         kw["precision"] = 0.0
     if rng.random() < 0.15:
-        kw["split"] = str(rng.choice(["widest", "coef", "smear"]))
+        kw["split"] = str(rng.choice(["widest", "coef", "smear", "relax"]))
     if rng.random() < 0.1:  # small batches and a small frontier cap: depth-first search, prior packing
         kw["batch_size"] = int(rng.choice([1, 3, 16]))
         kw["max_frontier"] = int(rng.choice([1, 8, 64]))

@@ -98,8 +98,8 @@ def test_folded_and_relaxed_brackets_agree(seed):
     prop = _prop(InRange(0, hi=float(np.quantile(y0, 0.7))), d=2, m=2)
     share = prop.violates(net(x)).mean()
     rates = {}
-    for f in (False, True):
-        r = verify(net, prop, timeout=None, max_boxes=3000, precision=0.0, jobs=1, fold=f)
+    for f in (False, True):  # one split heuristic for both (relax falls back to smear on the relaxed tanh)
+        r = verify(net, prop, timeout=None, max_boxes=3000, precision=0.0, jobs=1, fold=f, split="smear")
         rates[f] = r.violation_rate
         assert r.violation_rate.lower - 0.005 <= share <= r.violation_rate.upper + 0.005
         assert r.folded == ("Tanh" if f else "")

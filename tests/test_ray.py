@@ -312,10 +312,11 @@ def test_the_part_of_a_dead_actor_is_redone(rng, tmp_path):
 def test_a_search_whose_actor_dies_still_gives_the_right_answer(tmp_path, monkeypatch):
     net = load_model(ACAS_MODELS[1])
     prop = read_vnnlib(ACAS_PROP, net.n_inputs, net.n_outputs)[0]
-    here = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2))
+    # smear splits: with relax's the search is over before it needs the actors
+    here = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2, split="smear"))
     marker = tmp_path / "died"
     monkeypatch.setattr(engine, "get_method", lambda name: crash_once(get_method(name), marker))
-    there = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2, executor="ray"))
+    there = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2, executor="ray", split="smear"))
     assert marker.exists()  # an actor died mid-search
     assert there.status == here.status == Status.VERIFIED
     assert (there.violation_rate.lower, there.violation_rate.upper) == (0.0, 0.0)

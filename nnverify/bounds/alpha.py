@@ -7,7 +7,8 @@ slopes of every ReLU layer that make that row's backward bound largest. The unit
 are refined as crown refines them, with crown's slopes: optimising those too (as alpha-CROWN does)
 made fewer boxes but a slower search on every ACAS Xu instance measured (docs/benchmarks.md).
 
-The choice is plain float arithmetic and needs no soundness of its own: projected gradient ascent
+The choice is plain float arithmetic and needs no soundness of its own (it runs in float32, which
+made the ACAS Xu benchmark 12 % faster with the same boxes on every instance): projected gradient ascent
 (Adam steps, the step size decaying) on the backward bound as a function of the slopes, started at
 crown's slopes, keeping each row's best. The gradient is the relaxed network evaluated forwards at
 the box corner the bound picks (the adjoint of the backward pass). The slopes it returns are only
@@ -41,6 +42,10 @@ def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: f
     if not relus or steps <= 0:
         return None
     n, r = lam.shape[:2]
+    # the search runs in float32: its numbers need no accuracy of their own (see the module docstring)
+    data = [tuple(_single(a) for a in d) for d in data]
+    lam, lower, upper = _single(lam), _single(lower), _single(upper)
+    affine = [(_single(layer.W), _single(layer.b)) if layer.is_affine else None for layer in layers]
     alpha = {k: np.broadcast_to(data[k][0][:, None, :], (n, r, data[k][0].shape[1])).copy() for k in relus}
     mid = {k: data[k][6][:, None, :] for k in relus}
     best = {k: a.copy() for k, a in alpha.items()}
@@ -49,7 +54,7 @@ def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: f
     m2 = {k: np.zeros_like(a) for k, a in alpha.items()}
     with np.errstate(over="ignore", invalid="ignore", under="ignore"):
         for t in range(1, steps + 1):
-            val, grad = _value_and_gradient(layers, data, lam, alpha, lower, upper)
+            val, grad = _value_and_gradient(layers, data, lam, alpha, lower, upper, affine=affine)
             better = val > best_val
             best_val = np.where(better, val, best_val)
             for k in relus:
@@ -59,25 +64,34 @@ def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: f
                 m2[k] = _B2 * m2[k] + (1 - _B2) * g * g
                 step = rate * DECAY ** (t - 1) * (m1[k] / (1 - _B1**t)) / (np.sqrt(m2[k] / (1 - _B2**t)) + 1e-12)
                 alpha[k] = np.clip(alpha[k] + step, 0.0, 1.0)
-        val, _ = _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient=False)
+        val, _ = _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient=False, affine=affine)
         better = val > best_val
         for k in relus:
             best[k][better] = alpha[k][better]
     return best
 
 
-def _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient: bool = True):
+def _single(a):
+    """A float64 array as float32 (anything else as it is)."""
+    return a.astype(np.float32) if isinstance(a, np.ndarray) and a.dtype == np.float64 else a
+
+
+def _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient: bool = True, affine=None):
     """The backward lower bound of the rows ``lam`` with the slopes ``alpha`` (float, nothing rounded
-    outward) and its gradient in each ``alpha[k]``."""
+    outward) and its gradient in each ``alpha[k]``; ``affine[k]`` is ``(W, b)`` of an affine layer
+    ``k`` in the arrays' precision (None: the layers' own)."""
+    if affine is None:
+        affine = [(layer.W, layer.b) if layer.is_affine else None for layer in layers]
     n, r = lam.shape[:2]
-    c = np.zeros((n, r))
+    c = np.zeros((n, r), dtype=lam.dtype)
     signs, weights = {}, {}
     for k in range(len(layers) - 1, -1, -1):
         layer = layers[k]
         d = data[k]
         if layer.is_affine:
-            c = c + lam @ layer.b
-            lam = (lam.reshape(n * r, -1) @ layer.W).reshape(n, r, layer.in_size)
+            W, b = affine[k]
+            c = c + lam @ b
+            lam = (lam.reshape(n * r, -1) @ W).reshape(n, r, layer.in_size)
         elif k in alpha:
             neg = np.minimum(lam, 0.0)
             pos = lam - neg
@@ -104,7 +118,8 @@ def _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient: bool =
     for k, layer in enumerate(layers):
         d = data[k]
         if layer.is_affine:  # one 2-D product (a stacked 3-D one runs a small product per box)
-            g = (g.reshape(n * r, -1) @ layer.W.T).reshape(n, r, layer.out_size) + layer.b
+            W, b = affine[k]
+            g = (g.reshape(n * r, -1) @ W.T).reshape(n, r, layer.out_size) + b
         elif type(layer) is ReLU:
             a = alpha[k] if k in alpha else d[0][:, None, :]
             if k in alpha:

@@ -80,7 +80,7 @@ class VerifyOptions:
     """The long tail of options of :func:`verify`; every field has a working default."""
 
     method: str = "crown"  #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown, alpha)
-    split: str = "smear"  #: split heuristic, a key of nnverify.search.split.SPLITS (smear, coef, widest)
+    split: str = "relax"  #: split heuristic, a key of nnverify.search.split.SPLITS (relax, smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown
     #: stop after bounding this many boxes; None for no limit (without a timeout, the same work on any machine)

@@ -17,6 +17,22 @@ The heuristics:
   ``max|grad_i| * width_i``, the most the margin can move along it.
 
   The masks come from the bound method's own pre-activation bounds (tighter with ``linear``).
+* ``relax`` (the default): the input whose width causes the most relaxation error in the target row's
+  bound, and along which the row moves most. Its score is the sum of two shares, each relative to
+  the box's largest: the relaxation error charged to the input (below) and its smear (as ``smear``).
+  Each unstable ReLU unit ``j`` (bounds ``[l, u]``) stands in the row's bound for its triangle,
+  whose height is ``-l u / (u - l)``; its cost in the row is that height times ``|lam_j|``, the row's
+  weight on the unit (a backward pass of the row through the network, each ReLU replaced by the
+  slope of its line: the adaptive lower one where ``lam > 0``, the upper one where ``lam < 0``). Input
+  ``i`` is charged the part of each unit's range ``u - l`` that its width spans, ``|J_ji| width_i /
+  (u - l)``, with ``J`` the Jacobian of the unit's input in the network whose unstable units are
+  replaced by their upper lines' slopes (a forward pass). Halving the input with the largest charge
+  shrinks the most triangles the row pays for; the smear's share keeps the inputs the row varies
+  along most in play (the relaxation error alone lost to ``smear`` on the shallow retraction
+  policies, the sum does not). Networks with other activations than ReLU between their affine
+  layers fall back to ``smear``. Measured (docs/benchmarks.md): ACAS Xu decided 25 % faster than with
+  ``smear``; its property 2's violation-rate gap 2.3x smaller at the same boxes; the retraction
+  study's gaps the same or smaller.
 * ``coef``: with the linear method, ``|coef_i| * width_i``, the part of the margin's lower bound that
   input ``i``'s width costs. It is blind to inputs that act only through unstable ReLUs.
 
@@ -35,6 +51,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnverify.bounds.interval import interval_bounds
+from nnverify.bounds.relax import relu_slopes
+from nnverify.model.layers import Dense, ReLU
 from nnverify.spec.volume import midpoint
 
 
@@ -93,7 +111,58 @@ def _gradient_smear(layers, lower, upper, rows, bounds):
     return np.maximum(np.abs(g_lo), np.abs(g_hi)) * (upper - lower)
 
 
+def split_relax(layers, lower, upper, scale, rows, bounds, chunk: int = 1 << 22):
+    seen = (bounds if bounds is not None and bounds.pre is not None
+            else interval_bounds(layers, lower, upper, keep=True)).pre
+    if not isinstance(layers[-1], Dense) or any(type(layer) not in (Dense, ReLU) for layer in layers):
+        return split_smear(layers, lower, upper, scale, rows, bounds)
+    n, d = lower.shape
+    widest = max(layer.out_size for layer in layers if isinstance(layer, Dense))
+    step = max(1, chunk // (d * widest))  # boxes per pass: (step, d, units) float32 Jacobians
+    charge = np.concatenate([_relax_charge(layers, [tuple(b[s:s + step] for b in bk) for bk in seen], rows[s:s + step], d)
+                             for s in range(0, n, step)]) if n else np.zeros((0, d))
+    return _pick(_share(charge * (upper - lower)) + _share(_gradient_smear(layers, lower, upper, rows, bounds)),
+                 lower, upper, scale)
+
+
+def _share(score):
+    """Each row of ``score`` (n, d) >= 0 relative to its largest entry (a row of zeros stays zeros)."""
+    top = score.max(axis=1, keepdims=True)
+    return np.where(top > 0, score / np.where(top > 0, top, 1.0), 0.0)
+
+
+def _relax_charge(layers, seen, rows, d):
+    """(n, d): per box and input, the relaxation error the row charges to a unit of the input's width
+    (float32, steering only)."""
+    n = rows.shape[0]
+    jac, lines = {}, {}  # per ReLU layer: the Jacobian of its inputs, (d, units) while the same for all boxes
+    J = np.eye(d, dtype=np.float32)  # the Jacobian so far
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        for k, layer in enumerate(layers[:-1]):
+            if type(layer) is Dense:
+                J = J @ layer.W.T.astype(np.float32)
+                continue
+            lo, hi = (b.astype(np.float32) for b in seen[k])
+            mid, low, up_slope = relu_slopes(lo, hi, layer.units)
+            span = np.where(mid, hi - lo, 1.0)
+            jac[k], lines[k] = J, (mid, low, up_slope, np.where(mid, -lo * hi / span / span, 0.0))
+            J = J * up_slope[:, None, :].astype(np.float32)  # (n, d, units) from here on
+        lam = layers[-1].W[rows].astype(np.float32)
+        charge = np.zeros((n, d), dtype=np.float32)
+        for k in range(len(layers) - 2, -1, -1):
+            if type(layers[k]) is Dense:
+                lam = lam @ layers[k].W.astype(np.float32)
+                continue
+            mid, low, up_slope, per_range = lines[k]  # per_range: the triangle's height over u - l
+            cost = np.nan_to_num(np.abs(lam) * per_range, nan=0.0, posinf=0.0).astype(np.float32)
+            a = np.abs(jac[k])
+            charge += cost @ a.T if a.ndim == 2 else np.einsum("ndm,nm->nd", a, cost)
+            lam = lam * np.where(lam > 0, np.where(mid, low, up_slope), up_slope)
+    return np.nan_to_num(charge, nan=0.0, posinf=0.0)
+
+
 SPLITS = {
+    "relax": split_relax,
     "widest": split_widest,
     "smear": split_smear,
     "coef": split_coef,
