@@ -6,7 +6,7 @@ search leaves undecided.
     python benchmarks/splits.py --split relax            # the boxes that relax's search leaves
 
 For each case (a name of benchmarks/violation_rate.py's cases, study included) a rate search runs to
-``--boxes`` boxes (one core; splitting with ``--split``, smear by default) and keeps its undecided
+``--boxes`` boxes (one process; splitting with ``--split``, smear by default) and keeps its undecided
 boxes; ``--sample`` of them are drawn with a chance proportional to their volume. Each drawn box is
 bounded (crown) and its unknown share computed (1 minus the shares its affine bounds prove safe and
 violated, :mod:`nnverify.search.partial`). Then every input side is tried: the box is halved along it,

@@ -41,6 +41,19 @@ def _data(net, lo, hi):
     return [CROWN[type(layer)].data(layer, pre[k], pre[k + 1]) for k, layer in enumerate(net.layers)]
 
 
+@pytest.mark.parametrize("s", [1.0, 1e20, 1e100])
+def test_the_slope_is_found_at_any_scale(s):
+    """The same network with its weights and box scaled by ``s``: alpha tightens it just as much (the
+    search runs in float32 only where its numbers are small, so a large gradient does not overflow
+    Adam's squares and stop the steps)."""
+    net = relu_minus()
+    scaled = Network((Dense([[1.0], [1.0]], [0.0, 3.0 * s]), ReLU(), Dense([[1.0, -0.4]], [1.2 * s])))
+    assert np.array_equal(scaled(np.array([[2.0 * s]])), s * net(np.array([[2.0]])))  # exact scaling
+    a_lo, _ = compute_bounds(scaled, np.array([-s]), np.array([2.0 * s]), method="alpha")
+    c_lo, _ = compute_bounds(scaled, np.array([-s]), np.array([2.0 * s]), method="crown")
+    assert c_lo[0] / s == pytest.approx(-0.6) and -0.05 <= a_lo[0] / s <= 0.0
+
+
 def test_the_gradient_is_the_derivative_of_the_bound(rng):
     net = random_net(rng, [3, 8, 8, 2])
     c = rng.normal(size=(4, 3))

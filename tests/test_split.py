@@ -74,3 +74,25 @@ def test_relax_on_a_network_with_a_units_mask_and_a_tanh_output(rng):
     b = get_method("crown")(masked, lo, hi, keep=True)
     charge = _relax_charge(masked, b.pre, np.zeros(6, dtype=int), 3)
     assert np.all(np.isfinite(charge)) and np.all(charge >= 0)
+
+
+@pytest.mark.parametrize("name", sorted(SPLITS))
+def test_no_heuristic_picks_a_side_of_adjacent_floats_when_another_has_room(name):
+    """x0 spans two adjacent floats (no float between them: halving it is impossible) and weighs
+    1e20 times more in the row; x1 has room."""
+    lo = np.array([[1.0, -1.0]])
+    hi = np.array([[np.nextafter(1.0, 2.0), 1.0]])
+    layers = (Dense(np.array([[1e20, 1.0], [0.0, 1.0]]), np.array([-1e20, 0.0])), ReLU(),
+              Dense(np.array([[1.0, 1.0]]), np.array([0.0])))
+    b = get_method("crown")(layers, lo, hi, keep=True)
+    assert SPLITS[name](layers, lo, hi, np.ones(2), np.zeros(1, dtype=int), b).tolist() == [1]
+
+
+def test_relax_in_chunks_on_a_network_that_starts_with_a_relu(rng):
+    layers = (ReLU(), Dense(rng.normal(size=(4, 40)), np.zeros(4)), ReLU(), Dense(rng.normal(size=(1, 4)), np.zeros(1)))
+    lo = rng.normal(size=(20, 40))
+    hi = lo + rng.random((20, 40))
+    b = get_method("interval")(layers, lo, hi, keep=True)
+    rows = np.zeros(20, dtype=int)
+    whole = split_relax(layers, lo, hi, np.ones(40), rows, b)
+    assert np.array_equal(split_relax(layers, lo, hi, np.ones(40), rows, b, chunk=40 * 40 * 3), whole)

@@ -7,8 +7,9 @@ slopes of every ReLU layer that make that row's backward bound largest. The unit
 are refined as crown refines them, with crown's slopes: optimising those too (as alpha-CROWN does)
 made fewer boxes but a slower search on every ACAS Xu instance measured (docs/benchmarks.md).
 
-The choice is plain float arithmetic and needs no soundness of its own (it runs in float32, which
-made the ACAS Xu benchmark 12 % faster with the same boxes on every instance): projected gradient ascent
+The choice is plain float arithmetic and needs no soundness of its own (it runs in float32 where
+every number it starts from is at most :data:`SMALL` in size, which made the ACAS Xu benchmark 12 %
+faster with the same boxes on every instance; in float64 otherwise): projected gradient ascent
 (Adam steps, the step size decaying) on the backward bound as a function of the slopes, started at
 crown's slopes, keeping each row's best. The gradient is the relaxed network evaluated forwards at
 the box corner the bound picks (the adjoint of the backward pass). The slopes it returns are only
@@ -42,17 +43,18 @@ def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: f
     if not relus or steps <= 0:
         return None
     n, r = lam.shape[:2]
-    # the search runs in float32: its numbers need no accuracy of their own (see the module docstring)
-    data = [tuple(_single(a) for a in d) for d in data]
-    lam, lower, upper = _single(lam), _single(lower), _single(upper)
-    affine = [(_single(layer.W), _single(layer.b)) if layer.is_affine else None for layer in layers]
-    alpha = {k: np.broadcast_to(data[k][0][:, None, :], (n, r, data[k][0].shape[1])).copy() for k in relus}
-    mid = {k: data[k][6][:, None, :] for k in relus}
-    best = {k: a.copy() for k, a in alpha.items()}
-    best_val = np.full((n, r), -np.inf)
-    m1 = {k: np.zeros_like(a) for k, a in alpha.items()}
-    m2 = {k: np.zeros_like(a) for k, a in alpha.items()}
+    affine = [(layer.W, layer.b) if layer.is_affine else None for layer in layers]
     with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        if _small(data, affine, lower, upper):  # the search in float32 (see the module docstring)
+            data = [tuple(_single(a) for a in d) for d in data]
+            lam, lower, upper = _single(lam), _single(lower), _single(upper)
+            affine = [None if a is None else (_single(a[0]), _single(a[1])) for a in affine]
+        alpha = {k: np.broadcast_to(data[k][0][:, None, :], (n, r, data[k][0].shape[1])).copy() for k in relus}
+        mid = {k: data[k][6][:, None, :] for k in relus}
+        best = {k: a.copy() for k, a in alpha.items()}
+        best_val = np.full((n, r), -np.inf)
+        m1 = {k: np.zeros_like(a) for k, a in alpha.items()}
+        m2 = {k: np.zeros_like(a) for k, a in alpha.items()}
         for t in range(1, steps + 1):
             val, grad = _value_and_gradient(layers, data, lam, alpha, lower, upper, affine=affine)
             better = val > best_val
@@ -69,6 +71,19 @@ def optimise_slopes(layers, data, lam, lower, upper, steps: int = STEPS, rate: f
         for k in relus:
             best[k][better] = alpha[k][better]
     return best
+
+
+#: the search runs in float32 when no number it starts from exceeds this: its values, gradients and
+#: Adam's squared gradients (float32 overflows past 3.4e38, so ``g * g`` past ``|g|`` of 1.8e19) then
+#: stay in range on any network of a few layers; in float64 otherwise (where a float32 overflow would
+#: stop the steps and leave crown's slopes)
+SMALL = 1e6
+
+
+def _small(data, affine, lower, upper) -> bool:
+    arrays = [lower, upper] + [a for d in data for a in d] + [a for pair in affine if pair is not None for a in pair]
+    return all(not isinstance(a, np.ndarray) or a.dtype.kind != "f" or a.size == 0
+               or float(np.max(np.abs(a))) <= SMALL for a in arrays)
 
 
 def _single(a):

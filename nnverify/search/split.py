@@ -29,10 +29,10 @@ The heuristics:
   replaced by their upper lines' slopes (a forward pass). Halving the input with the largest charge
   shrinks the most triangles the row pays for; the smear's share keeps the inputs the row varies
   along most in play (the relaxation error alone lost to ``smear`` on the shallow retraction
-  policies, the sum does not). Networks with other activations than ReLU between their affine
-  layers fall back to ``smear``. Measured (docs/benchmarks.md): ACAS Xu decided 25 % faster than with
-  ``smear``; its property 2's violation-rate gap 2.3x smaller at the same boxes; the retraction
-  study's gaps the same or smaller.
+  policies, the sum about ties with it there). Networks with other activations than ReLU between their affine
+  layers fall back to ``smear``. Measured (docs/benchmarks.md): ACAS Xu decided in 22 % less time
+  than with ``smear``, with half the boxes; its property 2's violation-rate gap 2.5x smaller at 60 s;
+  the retraction study's gaps about the same (their mean 1 % smaller, 10 smaller and 8 larger).
 * ``coef``: with the linear method, ``|coef_i| * width_i``, the part of the margin's lower bound that
   input ``i``'s width costs. It is blind to inputs that act only through unstable ReLUs.
 
@@ -41,7 +41,9 @@ closest to a proof of safety within the unsafe alternative furthest from it; for
 violates alternative ``k``, the row of ``k`` furthest from a proof of violation. A heuristic is
 ``f(layers, lower, upper, scale, rows, bounds) -> dims``, where ``bounds`` is what the bound method
 kept (a :class:`~nnverify.bounds.base.Bounds`: ``pre``, the bounds entering each layer; ``coef``, the
-input coefficients of the margin rows' lower linear bounds), or None. Heuristics steer the search only; they never affect soundness.
+input coefficients of the margin rows' lower linear bounds), or None. No heuristic picks a side that
+cannot be halved (no float strictly between its ends) while another side can be. Heuristics steer the
+search only; they never affect soundness.
 """
 
 from __future__ import annotations
@@ -57,7 +59,13 @@ from nnverify.spec.volume import midpoint
 
 
 def split_widest(layers, lower, upper, scale, rows, bounds):
-    return np.argmax((upper - lower) / scale, axis=1)
+    return np.argmax(np.where(_room(lower, upper), (upper - lower) / scale, -1.0), axis=1)
+
+
+def _room(lower, upper):
+    """(n, d): the sides that can be halved (a float strictly between their ends)."""
+    mid = midpoint(lower, upper)
+    return (mid > lower) & (mid < upper)
 
 
 def target_rows(margin_lower, margin_upper, groups, hit):
@@ -95,6 +103,7 @@ def split_coef(layers, lower, upper, scale, rows, bounds):
 
 def _pick(smear, lower, upper, scale):
     n = lower.shape[0]
+    smear = np.where(_room(lower, upper), smear, -1.0)  # a side that cannot be halved is never picked
     dims = np.argmax(smear, axis=1)
     flat = smear[np.arange(n), dims] <= 0
     if np.any(flat):
@@ -112,12 +121,12 @@ def _gradient_smear(layers, lower, upper, rows, bounds):
 
 
 def split_relax(layers, lower, upper, scale, rows, bounds, chunk: int = 1 << 22):
-    seen = (bounds if bounds is not None and bounds.pre is not None
-            else interval_bounds(layers, lower, upper, keep=True)).pre
     if not isinstance(layers[-1], Dense) or any(type(layer) not in (Dense, ReLU) for layer in layers):
         return split_smear(layers, lower, upper, scale, rows, bounds)
+    seen = (bounds if bounds is not None and bounds.pre is not None
+            else interval_bounds(layers, lower, upper, keep=True)).pre
     n, d = lower.shape
-    widest = max(layer.out_size for layer in layers if isinstance(layer, Dense))
+    widest = max([d] + [layer.out_size for layer in layers if isinstance(layer, Dense)])
     step = max(1, chunk // (d * widest))  # boxes per pass: (step, d, units) float32 Jacobians
     charge = np.concatenate([_relax_charge(layers, [tuple(b[s:s + step] for b in bk) for bk in seen], rows[s:s + step], d)
                              for s in range(0, n, step)]) if n else np.zeros((0, d))
@@ -157,7 +166,7 @@ def _relax_charge(layers, seen, rows, d):
             cost = np.nan_to_num(np.abs(lam) * per_range, nan=0.0, posinf=0.0).astype(np.float32)
             a = np.abs(jac[k])
             charge += cost @ a.T if a.ndim == 2 else np.einsum("ndm,nm->nd", a, cost)
-            lam = lam * np.where(lam > 0, np.where(mid, low, up_slope), up_slope)
+            lam = lam * np.where(lam > 0, np.where(mid, low, up_slope), up_slope).astype(np.float32)
     return np.nan_to_num(charge, nan=0.0, posinf=0.0)
 
 
