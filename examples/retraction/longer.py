@@ -45,7 +45,8 @@ def _one(job):
     seconds = budgets(name, total)
     rows = []
     for prop in nnverify.load_properties(results / "properties.yaml", net):
-        r = nnverify.verify(net, prop, nnverify.VerifyOptions(timeout=seconds[prop.name], jobs=1))
+        opts = nnverify.VerifyOptions(timeout=seconds[prop.name], jobs=1, split="smear")  # as longer.csv was made
+        r = nnverify.verify(net, prop, opts)
         v = r.violation_rate
         rows.append({"policy": name, "property": prop.name, "budget_s": round(seconds[prop.name]), "boxes": r.boxes,
                      "lower": v.lower, "upper": v.upper, "estimate": v.estimate})

@@ -155,8 +155,11 @@ def _verified(out: Path, models, timeout: float, ray: str | None):
     from nnverify.model.load import file_sha256
     from nnverify.study import study as run_study
 
-    report = run_study(models, out / "properties.yaml", out / "verification", nnverify.VerifyOptions(timeout=timeout),
-                       ray=ray)
+    # smear, not the library's default relax: the committed results were computed with it, and a pair
+    # is reused only under the same options (relax leaves about the same gaps on these policies,
+    # docs/benchmarks.md; changing it here means recomputing the study)
+    opts = nnverify.VerifyOptions(timeout=timeout, split="smear")
+    report = run_study(models, out / "properties.yaml", out / "verification", opts, ray=ray)
     failed = [e for e in report.entries if e.error]
     if failed or report.interrupted:
         print(f"error: verification incomplete: {failed[0].error if failed else 'interrupted'} "
