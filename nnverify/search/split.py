@@ -91,7 +91,7 @@ def target_rows(margin_lower, margin_upper, groups, hit):
 
 
 def split_smear(layers, lower, upper, scale, rows, bounds):
-    return _pick(_gradient_smear(layers, lower, upper, rows, bounds), lower, upper, scale)
+    return _pick(_gradient_smear(layers, lower, upper, rows, _seen(layers, lower, upper, bounds)), lower, upper, scale)
 
 
 def split_coef(layers, lower, upper, scale, rows, bounds):
@@ -111,9 +111,13 @@ def _pick(smear, lower, upper, scale):
     return dims
 
 
-def _gradient_smear(layers, lower, upper, rows, bounds):
-    seen = (bounds if bounds is not None and bounds.pre is not None
+def _seen(layers, lower, upper, bounds):
+    """The bounds entering each layer: the bound method's (``bounds.pre``), or else interval ones."""
+    return (bounds if bounds is not None and bounds.pre is not None
             else interval_bounds(layers, lower, upper, keep=True)).pre
+
+
+def _gradient_smear(layers, lower, upper, rows, seen):
     g_lo = g_hi = layers[-1].W[rows]  # (n, k): the exact gradient of the chosen margin row
     for layer, (lo, hi) in zip(reversed(layers[:-1]), reversed(seen[:-1])):
         g_lo, g_hi = layer.backward_interval(g_lo, g_hi, lo, hi)
@@ -123,14 +127,13 @@ def _gradient_smear(layers, lower, upper, rows, bounds):
 def split_relax(layers, lower, upper, scale, rows, bounds, chunk: int = 1 << 22):
     if not isinstance(layers[-1], Dense) or any(type(layer) not in (Dense, ReLU) for layer in layers):
         return split_smear(layers, lower, upper, scale, rows, bounds)
-    seen = (bounds if bounds is not None and bounds.pre is not None
-            else interval_bounds(layers, lower, upper, keep=True)).pre
+    seen = _seen(layers, lower, upper, bounds)
     n, d = lower.shape
     widest = max([d] + [layer.out_size for layer in layers if isinstance(layer, Dense)])
     step = max(1, chunk // (d * widest))  # boxes per pass: (step, d, units) float32 Jacobians
     charge = np.concatenate([_relax_charge(layers, [tuple(b[s:s + step] for b in bk) for bk in seen], rows[s:s + step], d)
                              for s in range(0, n, step)]) if n else np.zeros((0, d))
-    return _pick(_share(charge * (upper - lower)) + _share(_gradient_smear(layers, lower, upper, rows, bounds)),
+    return _pick(_share(charge * (upper - lower)) + _share(_gradient_smear(layers, lower, upper, rows, seen)),
                  lower, upper, scale)
 
 
