@@ -46,18 +46,28 @@ def unknown_share(compiled, lower, upper):
     return np.where(safe | violated, 0.0, 1.0 - f.sum(axis=1)), b
 
 
-def measure(name, net, prop, boxes, sample, split, seed=0):
+def undecided(name, net, prop, boxes, sample, split="relax", rng=None):
+    """A rate search (one process) to ``boxes`` boxes splitting with ``split``, and ``sample`` of the
+    boxes it leaves undecided drawn with a chance proportional to their volume: ``(lower, upper,
+    undecided, bounded)``, or None (printed) when nothing is undecided."""
     opts = nnverify.VerifyOptions(timeout=None, max_boxes=boxes, precision=0.0, jobs=1, split=split)
     r = nnverify.verify(net, prop, opts, keep_boxes=True)
     lo, hi = r.regions["unknown"]
     if lo.shape[0] == 0:
         print(f"{name}: nothing undecided after {r.boxes} boxes")
-        return
-    compiled = CompiledProperty.of(net, prop)
+        return None
     vol = np.prod(np.where(hi > lo, hi - lo, 1.0), axis=1)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(0) if rng is None else rng
     pick = rng.choice(lo.shape[0], size=min(sample, lo.shape[0]), replace=False, p=vol / vol.sum())
-    L, H = lo[pick], hi[pick]
+    return lo[pick], hi[pick], lo.shape[0], r.boxes
+
+
+def measure(name, net, prop, boxes, sample, split):
+    drawn = undecided(name, net, prop, boxes, sample, split)
+    if drawn is None:
+        return
+    L, H, left, bounded = drawn
+    compiled = CompiledProperty.of(net, prop)
     n, d = L.shape
     before, b = unknown_share(compiled, L, H)
     after = np.full((n, d), np.inf)  # mean unknown share of the two halves, per side cut
@@ -71,7 +81,7 @@ def measure(name, net, prop, boxes, sample, split, seed=0):
     scale = np.where(dom.upper > dom.lower, dom.upper - dom.lower, 1.0)
     hit = alternative_hit(compiled.unsafe or prop.unsafe, forward(compiled.inner or net, 0.5 * (L + H)))
     rows = target_rows(b.lower, b.upper, compiled.groups, hit)
-    print(f"{name}: {n} of {lo.shape[0]} undecided boxes after {r.boxes} boxes ({split}); mean unknown share "
+    print(f"{name}: {n} of {left} undecided boxes after {bounded} boxes ({split}); mean unknown share "
           f"{before.mean():.4f} uncut, {after.min(axis=1).mean():.4f} after the best cut")
     for h in sorted(SPLITS):
         dims = SPLITS[h](compiled.layers, L, H, scale, rows, b)
@@ -86,12 +96,8 @@ def main(argv=None):
     ap.add_argument("--sample", type=int, default=1500, help="undecided boxes drawn")
     ap.add_argument("--split", default="smear", choices=sorted(SPLITS), help="the heuristic of the search")
     a = ap.parse_args(argv)
-    cases = {c: (net, prop) for c, net, prop in violation_rate.cases()}
-    cases.update({c: (net, prop) for c, net, prop in violation_rate.cases(study=True)})
-    for name in a.cases.split(","):
-        if name not in cases:
-            sys.exit(f"no case {name!r}; cases: {', '.join(sorted(cases))}")
-        measure(name, *cases[name], a.boxes, a.sample, a.split)
+    for name, net, prop in violation_rate.by_name(a.cases):
+        measure(name, net, prop, a.boxes, a.sample, a.split)
 
 
 if __name__ == "__main__":

@@ -103,6 +103,19 @@ def cases(study=False):
     return out
 
 
+def by_name(names: str):
+    """``[(name, net, property)]`` for comma-separated case names (the study's included); exits with the
+    names there are when one is not a case."""
+    known = {c: (net, prop) for c, net, prop in cases()}
+    known.update({c: (net, prop) for c, net, prop in cases(study=True)})
+    out = []
+    for name in names.split(","):
+        if name not in known:
+            sys.exit(f"no case {name!r}; cases: {', '.join(sorted(known))}")
+        out.append((name, *known[name]))
+    return out
+
+
 def monte_carlo(net, prop, n=1_000_000, seed=1):
     """The share of the domain where the property fails, from n uniform samples (one box domains)."""
     rng = np.random.default_rng(seed)

@@ -8,6 +8,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from nnverify.spec import halfspace
 from nnverify.spec.halfspace import fast_shares_below, share_below, share_below_exact
 
 UNIT2 = ([0.0, 0.0], [1.0, 1.0])
@@ -127,3 +128,40 @@ def test_a_row_bounded_closely_is_not_computed_again_and_loses_nothing(monkeypat
     assert np.any(both - fast_shares_below(A, C, lower, upper) > 0.1)
     for i in range(0, n, 40):
         assert fast[i] <= share_below_exact(A[i], C[i], lower[i], upper[i])
+
+
+def _exact_cdf(beta, s) -> Fraction:
+    ints, _ = halfspace._scaled([Fraction(float(b)) for b in beta] + [Fraction(float(s))])
+    return halfspace._cdf(ints[:-1], ints[-1])
+
+
+def test_the_vertex_sums_error_bound_holds_against_exact_arithmetic():
+    """The float vertex sum F and its bound E: F - E <= the exact share <= F + E, including arguments
+    next to a vertex (bases of either sign near 0), ill-conditioned coefficients and every k used."""
+    rng = np.random.default_rng(7)
+    for k in range(1, 11):
+        beta = np.exp(rng.uniform(np.log(1e-3), 0.0, (40, k)))
+        beta = -np.sort(-beta, axis=1)
+        beta = beta / beta[:, :1] * rng.uniform(1.0, 2.0, (40, 1))
+        S = (np.arange(1 << k)[:, None] >> np.arange(k)) & 1
+        vertex = (beta @ S.T)[np.arange(40), rng.integers(0, 1 << k, 40)]
+        s = np.where(np.arange(40) % 2 == 0, rng.uniform(0.0, 0.5, 40) * beta.sum(axis=1),
+                     np.abs(vertex + rng.choice([-1.0, 1.0], 40) * rng.uniform(0, 1e-12, 40)))
+        s = np.maximum(s, 1e-3)
+        # and ill-conditioned rows: one large coefficient, the others small (terms ~0.1 whose
+        # alternating sum is ~1e-10: the error bound decides), the argument at a vertex or between
+        small = np.array([1e-2, 3e-3, 1e-3])[np.arange(6) % 3]
+        hard = np.hstack([np.full((6, 1), 1.5), np.repeat(small[:, None], k - 1, axis=1)])
+        at = np.array([0.75, 0.3, 0.75, 1.5 - 1e-9, 0.75 + 1e-3 * (k - 1), 1.0])
+        beta, s = np.vstack([beta, hard]), np.concatenate([s, at])
+        F, E = halfspace._cdf_bounds(beta, s, k)
+        assert np.all(E >= 0) and np.median(E) < 1e-6  # checked where it is tight
+        for i in range(beta.shape[0]):
+            exact = _exact_cdf(beta[i], s[i])
+            assert Fraction(float(F[i])) - Fraction(float(E[i])) <= exact <= Fraction(float(F[i])) + Fraction(float(E[i]))
+
+
+def test_powers_by_squaring_match_pow():
+    x = np.random.default_rng(0).uniform(0, 3, 1000)
+    for k in range(0, 12):
+        assert np.allclose(halfspace._power(x, k), x**k, rtol=1e-14, atol=0)

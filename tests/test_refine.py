@@ -184,3 +184,29 @@ def test_a_frontier_past_its_limit_goes_depth_first_only_while_it_is():
     for k in (0, 5, 4):
         f.push(np.array([[float(k)]]), np.array([[k + 1.0]]), np.zeros(1, dtype=int), key=np.array([k]))
     assert f.pop(2)[0][:, 0].tolist() == [5.0, 0.0]
+
+
+def test_crowns_forward_pass_takes_intervals_for_the_last_two_layers_only_when_both_output_bounds_come_back():
+    """With ``upper_needed`` the backward pass replaces both output bounds, so the forward pass runs
+    the last activation and affine layer by intervals: every bound entering a layer is still
+    ``linear``'s, the outputs' are the interval image of the last two layers. Without it the forward
+    upper bounds are the answer, and they stay ``linear``'s."""
+    from nnverify.bounds.crown import _forward
+    from nnverify.bounds.interval import interval_bounds
+
+    rng = np.random.default_rng(5)
+    layers = random_net(rng, [3, 8, 8, 8, 2]).layers
+    lo, hi = random_box(rng, 3, 0.5)
+    lo, hi = lo[None], hi[None]
+    full = linear_bounds(layers, lo, hi, keep=True)
+    got = _forward(layers, lo, hi, None, True)
+    assert len(got.pre) == len(layers)
+    for (a_lo, a_hi), (b_lo, b_hi) in zip(got.pre, full.pre):
+        assert np.array_equal(a_lo, b_lo) and np.array_equal(a_hi, b_hi)
+    tail = interval_bounds(layers[-2:], *full.pre[-2])
+    assert np.array_equal(got.lower, tail.lower) and np.array_equal(got.upper, tail.upper)
+    lower_only = _forward(layers, lo, hi, None, False)
+    assert np.array_equal(lower_only.lower, full.lower) and np.array_equal(lower_only.upper, full.upper)
+    out = forward_layers(layers, uniform(rng, lo[0], hi[0], 2000))[-1]
+    both = crown_bounds(layers, lo, hi)
+    assert np.all(out >= both.lower) and np.all(out <= both.upper)

@@ -47,7 +47,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from nnverify.bounds.base import Bounds
-from nnverify.bounds.interval import IBP
+from nnverify.bounds.interval import IBP, interval_bounds
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
@@ -240,6 +240,20 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     return lo, hi
 
 
+def _forward(layers, lower, upper, prior, upper_needed: bool):
+    """The forward bounds crown starts from: ``linear``'s, except that where the outputs' backward
+    pass computes both their bounds (``upper_needed``) and the chain ends in an activation and an
+    affine layer, those two take the interval rule: their linear functions would only bound the
+    outputs forwards, which the backward bounds replace (on the retraction and ACAS Xu frontiers the
+    forward output bounds were never the tighter lower ones, and the tighter upper ones for 2 % of
+    ACAS Xu's rows), and they were a quarter of a rate search on a two-layer policy."""
+    if not (upper_needed and len(layers) > 2 and layers[-1].is_affine and not layers[-2].is_affine):
+        return linear_bounds(layers, lower, upper, keep=True, prior=prior)
+    head = linear_bounds(layers[:-2], lower, upper, keep=True, prior=None if prior is None else prior[:-2])
+    tail = interval_bounds(layers[-2:], head.lower, head.upper, keep=True, prior=None if prior is None else prior[-2:])
+    return Bounds(tail.lower, tail.upper, tuple(head.pre) + tuple(tail.pre))
+
+
 def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None,
                  optimise=None):
     """Forward linear bounds, refined backwards for the unstable ReLU units and the outputs.
@@ -256,7 +270,7 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     of the outputs' backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); the refinement of
     the units before each ReLU keeps crown's own slopes.
     """
-    fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
+    fwd = _forward(layers, lower, upper, prior, upper_needed)
     if not any(layer.is_affine for layer in layers):
         return fwd if keep else Bounds(fwd.lower, fwd.upper)
     lo, hi = fwd.lower, fwd.upper

@@ -147,19 +147,51 @@ def _subsets(k: int) -> tuple:
     return S, np.where(S.sum(axis=1) % 2 == 0, 1.0, -1.0)
 
 
+def _power(x, k: int):
+    """``x ** k`` for an integer ``k >= 0`` by repeated squaring: a product of ``k`` factors, so off by
+    a relative ``gamma(k - 1)`` at most whatever the order (Higham, Lemma 3.1), as pow is; a few times
+    faster than numpy's pow on large arrays."""
+    if k == 0:
+        return np.ones_like(x)
+    out, sq = None, x
+    while True:
+        if k & 1:
+            out = sq if out is None else out * sq
+        k >>= 1
+        if not k:
+            return out
+        sq = sq * sq
+
+
+#: the error of a vertex term is charged as if its base were at least this many times its own error
+#: bound, plus a constant for the bases below that (see :func:`_cdf_bounds`)
+_FAR = 2.0**20
+
+
 def _cdf_bounds(beta, s, k: int):
     """Per row, ``(F, E)`` with ``|F - P(sum beta t <= s)| <= E`` for positive ``beta`` (n, k) of
-    largest entry in [1, 2) and exact ``s`` (n,), the float64 vertex sum with its error bound."""
+    largest entry in [1, 2) and exact ``s`` (n,) positive, the float64 vertex sum with its error bound.
+
+    Each vertex term is ``(s - b_S)_+^k``; its base is computed with an error of at most
+    ``delta_S = gamma(k + 1) (s + b_S)``. A base computed at ``<= -delta_S`` is exactly ``<= 0``: the
+    term is 0, exactly. Any other has ``b_S < s + delta_S``, so ``delta_S <= delta = 2 gamma(k + 1) s
+    (1 + 2 gamma(k + 1))``, and its power is off by at most ``k delta (pos + delta)^(k - 1)`` (the mean
+    value theorem), which is at most ``k delta (pos^(k - 1) (1 + 2 (k - 1) / F) + ((F + 1) delta)^(k - 1))``
+    with ``F`` = :data:`_FAR` (whether ``pos >= F delta`` or not): the sum over the vertices needs the
+    powers ``pos^(k - 1)`` the terms are made of, not a second power of every base."""
     S, sign = _subsets(k)
     BS = beta @ S.T  # (n, 2^k); each entry a sum of at most k positive terms: relative gamma(k)
-    base = s[:, None] - BS
-    delta = gamma(k + 1) * (np.abs(s)[:, None] + BS)  # >= |base - exact base|
-    pos = np.maximum(base, 0.0)
-    term = pos ** k  # relative gamma(k) of pos^k (k - 1 products, or pow's own < 1 ulp)
+    pos = np.maximum(s[:, None] - BS, 0.0)
+    low = _power(pos, k - 1)  # relative gamma(k - 2): a product of k - 1 factors, in any order
+    term = low * pos  # relative gamma(k - 1) of pos^k
     total = term @ sign
     D = math.factorial(k) * np.prod(beta, axis=1)  # relative gamma(k + 1)
     F = total / D
-    err = (k * delta * (pos + delta) ** (k - 1)).sum(axis=1)  # from the error of each base
+    g = gamma(k + 1)
+    delta = 2 * g * s * (1 + 2 * g)
+    near = ((_FAR + 1) * delta) ** (k - 1) * (1 << k)  # the bases below _FAR delta, all 2^k of them
+    far = low.sum(axis=1) * (1 + 2 * (k - 1) / _FAR) * (1 + gamma(k + (1 << k)))  # the others' powers, summed
+    err = k * delta * (far + near)  # from the error of each base
     err += (gamma(k) + gamma(1 << k) * (1 + gamma(k))) * term.sum(axis=1)  # the powers and the sum
     # D is off by a relative gamma(k) (k - 1 products and k!), F by one more rounding
     E = (err / D * (1 + gamma(k + 2)) + np.abs(F) * gamma(k + 2)) * (1 + gamma(4)) * SLACK
