@@ -9,7 +9,7 @@ for ``--seconds`` (``--jobs`` processes) and records, after every batch, the box
 share of the domain not yet proved either way (what the progress bar shows; the gap between the
 lower and upper rates, up to the rates' rounding). It prints that share at a few times, the order
 ``p`` of a fit ``share ~ C boxes^-p`` over the last half of the run's boxes (on a log scale: the
-points at 1/2 .. 1 of the final count), and, at that order and the run's last rate of boxes per
+points at 1/2 .. 1 of the final count; the fit of ``Result.gap_order``), and, at that order and the run's last rate of boxes per
 second, the boxes and the time the case's mark (violation_rate.TARGETS) would need. The
 extrapolation assumes the order stays as measured; it is a measure of the distance to the mark,
 not a promise.
@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import violation_rate  # noqa: E402
 
 import nnverify  # noqa: E402
+from nnverify.search.ledger import gap_order  # noqa: E402
 
 
 def mark(name):
@@ -38,17 +39,6 @@ def mark(name):
         if name.startswith(prefix):
             return gap
     return None
-
-
-def order(boxes, share):
-    """The least-squares slope ``p`` of ``log share = log C - p log boxes`` over the points with at least
-    half the final boxes, or None with fewer than 3 such points."""
-    boxes, share = np.asarray(boxes, float), np.asarray(share, float)
-    tail = (boxes >= boxes[-1] / 2) & (share > 0)
-    if tail.sum() < 3:
-        return None
-    slope = np.polyfit(np.log(boxes[tail]), np.log(share[tail]), 1)[0]
-    return -slope
 
 
 def measure(name, net, prop, seconds, jobs):
@@ -60,9 +50,9 @@ def measure(name, net, prop, seconds, jobs):
     cols = "  ".join(f"{s:>3d}s {share[min(np.searchsorted(t, s), t.size - 1)]:.5f}" for s in at)
     gap = r.violation_rate.gap
     print(f"{name}: {cols}  | final gap {gap:.5f} after {r.boxes} boxes")
-    p = order(boxes, share)
+    p = gap_order(list(zip(boxes, share)))  # the fit the Result's gap_order makes of the gap
     want = mark(name)
-    if p is None or p <= 0:
+    if p is None:
         print("  order: not measurable (too few batches, or the share did not fall)")
         return
     half = boxes >= boxes[-1] / 2

@@ -244,3 +244,14 @@ def test_complete_flag_reports_the_exact_volume(tmp_path):
     assert rep["options"]["complete"] is True
     vol = rep["results"][0]["volumes"]
     assert vol["exact_boxes"] > 0 and 0 < vol["exact_safe"] <= vol["safe"]
+
+
+def test_a_bracket_left_open_by_a_budget_says_what_more_boxes_would_buy(files):
+    """Whole boxes (interval) on the identity's diagonal: the gap halves when the boxes double."""
+    _, model, props = files
+    r = run("check", model, props, "--method", "interval", "--max-boxes", "60000", "--precision", "0",
+            "--timeout", "600")
+    note = [line for line in r.output.splitlines() if line.startswith("note: fails_on_half")]
+    assert len(note) == 1 and "--max-boxes reached; the gap fell like boxes^-" in note[0], r.output
+    order = float(note[0].split("boxes^-")[1].split(":")[0])
+    assert 0.8 <= order <= 1.1 and "halving it would take about" in note[0]

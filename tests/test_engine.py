@@ -270,3 +270,30 @@ def test_a_ctrl_c_inside_the_frontiers_pop_loses_no_volume(monkeypatch):
     rate, v = r.violation_rate, r.volumes
     assert rate.lower <= 0.5 <= rate.upper and rate.ci95 == (rate.lower, rate.upper)
     assert v["safe"] + v["violated"] + v["unknown"] == pytest.approx(1.0)  # by volume, the lost boxes unknown
+
+
+def test_gap_order_is_the_slope_of_a_power_law_over_the_last_half():
+    from nnverify.search.ledger import gap_order
+
+    boxes = np.geomspace(2, 4096, 40)
+    assert gap_order([(b, 3.0 * b**-0.5) for b in boxes]) == pytest.approx(0.5)
+    # only the rounds after half the final boxes count: a different early slope changes nothing
+    early = [(b, 7.0 * b**-2.0) for b in 2.0 ** np.arange(-8, 0)]
+    late = [(b, 3.0 * b**-0.5) for b in np.linspace(2048, 4096, 6)]
+    assert gap_order(early + late) == pytest.approx(0.5)
+    assert gap_order(late[:2]) is None  # too few rounds to fit
+    assert gap_order([(b, 0.1) for b in boxes]) is None  # the gap did not fall
+    assert gap_order([]) is None
+
+
+def test_an_open_bracket_says_how_fast_its_gap_fell():
+    """Whole boxes on the diagonal of the unit square: the boxes along the diagonal number ~1/w for a
+    side w and hold the gap ~w, so the gap halves when the boxes double: order 1."""
+    prop = Property.of("diag", Box([0, 0], [1, 1]), Greater(0, 1), 2)
+    r = verify(identity2(), prop, method="interval", max_boxes=8000, batch_size=64, timeout=None, precision=0)
+    assert r.stop_reason is StopReason.MAX_BOXES and r.violation_rate.gap > 0
+    assert 0.8 <= r.gap_order <= 1.1 and r.to_json()["gap_order"] == r.gap_order
+    decided = verify(identity2(), prop, method="interval", max_boxes=8000, batch_size=64, timeout=None, decide=True)
+    assert decided.gap_order is None  # deciding, no rate is measured
+    safe = verify(identity2(), Property.of("above", Box([1, 0], [2, 0.5]), Greater(0, 1), 2))
+    assert safe.status is Status.VERIFIED and safe.gap_order is None

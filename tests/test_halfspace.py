@@ -165,3 +165,15 @@ def test_powers_by_squaring_match_pow():
     x = np.random.default_rng(0).uniform(0, 3, 1000)
     for k in range(0, 12):
         assert np.allclose(halfspace._power(x, k), x**k, rtol=1e-14, atol=0)
+
+
+def test_the_vertex_sums_error_bound_holds_where_every_term_underflows():
+    """Found by review: for an argument near 2^-104 every term (s - b_S)^k is subnormal, where relative
+    error bounds say nothing; the bound charges underflow too."""
+    rng = np.random.default_rng(0)
+    for k in range(2, 11):
+        beta = np.array([1.5] + [1.6e-3 * (1 + 1e-3 * j) for j in range(k - 1)])[None, :]
+        for arg in (1 + rng.random(20)) * 2.0 ** rng.uniform(-1022 / k - 8, -1022 / k + 8, 20):
+            F, E = halfspace._cdf_bounds(beta, np.array([arg]), k)
+            exact = _exact_cdf(beta[0], arg)
+            assert Fraction(float(F[0])) - Fraction(float(E[0])) <= exact <= Fraction(float(F[0])) + Fraction(float(E[0]))

@@ -320,6 +320,9 @@ _WHY = {StopReason.PRECISION: "--precision reached", StopReason.TIMEOUT: "--time
         StopReason.INTERRUPTED: "interrupted", StopReason.DECIDED: "--decide: status known"}
 
 
+_BUDGETS = (StopReason.TIMEOUT, StopReason.MAX_BOXES, StopReason.INTERRUPTED)
+
+
 def _summary(report):
     for r in report.results:
         cex = r.counterexample
@@ -335,8 +338,12 @@ def _summary(report):
         line += " (interrupted: the last result is partial, later properties were not checked)"
     click.echo(line)
     for r in gaps:
+        why = _WHY.get(r.stop_reason, r.stop_reason.value)
+        if r.gap_order is not None and r.stop_reason in _BUDGETS:  # how much more a bigger budget buys
+            why += (f"; the gap fell like boxes^-{r.gap_order:.2f}: halving it would take about "
+                    f"{2.0 ** (1.0 / r.gap_order):.2g}x the boxes")
         click.echo(f"note: {r.name}: the rate is bounded in [{r.violation_rate.lower:.4g}, "
-                   f"{r.violation_rate.upper:.4g}] ({_WHY.get(r.stop_reason, r.stop_reason.value)}); "
+                   f"{r.violation_rate.upper:.4g}] ({why}); "
                    "its 'estimate' is statistical, from uniform samples of the undecided part")
 
 

@@ -72,6 +72,10 @@ class Result:
     split: str = ""
     regions: dict | None = None  # with keep_boxes: {"safe"|"violated"|"unknown": (lower, upper)}
     folded: str = ""  # the output activation restated into the property (nnverify.search.fold), or ""
+    #: measuring a rate whose bracket stayed open: the order p of the gap's fall over the search's last half,
+    #: gap ~ boxes^-p (nnverify.search.ledger.gap_order); halving the gap takes about 2^(1/p) times
+    #: the boxes. A description of this search, not a bound; None where not measured
+    gap_order: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "status", Status(self.status))
@@ -101,6 +105,7 @@ class Result:
             "boxes": self.boxes,
             "seconds": round(self.seconds, 4),
             "stop_reason": self.stop_reason.value,
+            "gap_order": self.gap_order,
             "volumes": self.volumes,
             "folded_output": self.folded or None,
             "property": self.property.to_json(),

@@ -208,6 +208,7 @@ class _Search:
                 inflight = None  # committed: from here on an interrupt loses nothing it could push back
                 if not self.opts.decide:
                     self.set_aside()
+                    self.ledger.record()
                 batch = self.next_batch(n, seconds)
                 if self.progress is not None:
                     self.progress(1.0 - self.ledger.unknown_share(), self.ledger.boxes, self.clock.elapsed())

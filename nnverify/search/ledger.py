@@ -52,6 +52,7 @@ class Ledger:
         self.proved = {"safe": ExactSum(), "violated": ExactSum()}
         self.credited = False  # some part was ever credited
         self.n_partly_violated = 0  # boxes with a part proved violated
+        self.history = []  # (boxes, gap) after each round, measuring a rate: how fast the gap closes
 
     # ---- what the search reports ----
     def add_bounded(self, n: int):
@@ -143,6 +144,10 @@ class Ledger:
         lower, upper = self.domain.rates(self.proved["violated"].value, self.proved["safe"].value)
         return upper - lower
 
+    def record(self):
+        """Note the gap after a round (measuring a rate), for :func:`gap_order`."""
+        self.history.append((self.boxes, self.gap()))
+
     # ---- the result ----
     def estimate_points(self, frontier, n):
         """``n`` uniform points of the unknown part (the boxes waiting in ``frontier`` and the leaves),
@@ -233,7 +238,9 @@ class Ledger:
         if self.keep_boxes:
             regions = {k: _stack(self.kept[k], self.n_inputs) for k in ("safe", "violated")}
             regions["unknown"] = _stack(self.kept["leaves"] + [(f_lo, f_hi)], self.n_inputs)
-        result = Result(prop, status, rate, cex, self.boxes, seconds, reason, shares, method, split, regions)
+        order = gap_order(self.history) if rate.gap > 0 else None
+        result = Result(prop, status, rate, cex, self.boxes, seconds, reason, shares, method, split, regions,
+                        gap_order=order)
         check_invariants(result, self.n_violated_boxes + self.n_partly_violated)
         return result
 
@@ -247,6 +254,24 @@ class Ledger:
         total = w.sum()
         idx = self.rng.choice(lo.shape[0], size=n, p=w / total) if total > 0 else self.rng.integers(0, lo.shape[0], n)
         return uniform(lo[idx], hi[idx], self.rng.random((n, lo.shape[1])))
+
+
+def gap_order(history, least: int = 3):
+    """The order ``p`` of the gap's fall, ``gap ~ C boxes^-p``: the least-squares slope on a log scale
+    over the rounds after which at least half the final boxes were bounded, given ``history`` as
+    ``(boxes, gap)`` pairs in order; None with fewer than ``least`` such rounds (of distinct box counts
+    and positive gaps), or when the gap did not fall there (an order below 0.01: halving the gap would
+    take more than 2^100 times the boxes). A description of the search, not a bound."""
+    if not history:
+        return None
+    boxes = np.array([b for b, _ in history], dtype=np.float64)
+    gaps = np.array([g for _, g in history], dtype=np.float64)
+    keep = (boxes >= boxes[-1] / 2) & (gaps > 0) & (boxes > 0)
+    boxes, gaps = boxes[keep], gaps[keep]
+    if np.unique(boxes).size < least:
+        return None
+    p = -float(np.polyfit(np.log(boxes), np.log(gaps), 1)[0])
+    return p if np.isfinite(p) and p >= 0.01 else None
 
 
 def _wilson(hits, n, z=1.959963984540054):

@@ -174,11 +174,13 @@ def _cdf_bounds(beta, s, k: int):
 
     Each vertex term is ``(s - b_S)_+^k``; its base is computed with an error of at most
     ``delta_S = gamma(k + 1) (s + b_S)``. A base computed at ``<= -delta_S`` is exactly ``<= 0``: the
-    term is 0, exactly. Any other has ``b_S < s + delta_S``, so ``delta_S <= delta = 2 gamma(k + 1) s
-    (1 + 2 gamma(k + 1))``, and its power is off by at most ``k delta (pos + delta)^(k - 1)`` (the mean
-    value theorem), which is at most ``k delta (pos^(k - 1) (1 + 2 (k - 1) / F) + ((F + 1) delta)^(k - 1))``
-    with ``F`` = :data:`_FAR` (whether ``pos >= F delta`` or not): the sum over the vertices needs the
-    powers ``pos^(k - 1)`` the terms are made of, not a second power of every base."""
+    term is 0, exactly. Any other has ``b_S < s + 2 delta_S``, so ``delta_S <= delta = 2 gamma(k + 1) s
+    (1 + 2 gamma(k + 1))`` (up to a relative ``gamma^2``, inside ``SLACK``), and its power is off by
+    at most ``k delta (pos + delta)^(k - 1)`` (the mean value theorem), which is at most
+    ``k delta (pos^(k - 1) (1 + 2 (k - 1) / F) + ((F + 1) delta)^(k - 1))`` with ``F`` =
+    :data:`_FAR` (whether ``pos >= F delta`` or not): the sum over the vertices needs the powers
+    ``pos^(k - 1)`` the terms are made of, not a second power of every base. Underflow is charged on
+    its own (an absolute term per product)."""
     S, sign = _subsets(k)
     BS = beta @ S.T  # (n, 2^k); each entry a sum of at most k positive terms: relative gamma(k)
     pos = np.maximum(s[:, None] - BS, 0.0)
@@ -193,8 +195,12 @@ def _cdf_bounds(beta, s, k: int):
     far = low.sum(axis=1) * (1 + 2 * (k - 1) / _FAR) * (1 + gamma(k + (1 << k)))  # the others' powers, summed
     err = k * delta * (far + near)  # from the error of each base
     err += (gamma(k) + gamma(1 << k) * (1 + gamma(k))) * term.sum(axis=1)  # the powers and the sum
+    # underflow, which the relative bounds above do not cover (a tiny s makes every term subnormal):
+    # each of the k products of a term may lose ETA, carried through at most k factors of at most
+    # max(s, 1); the error terms' own products likewise
+    err += (1 << k) * (k + 4) * ETA * np.maximum(s, 1.0) ** k
     # D is off by a relative gamma(k) (k - 1 products and k!), F by one more rounding
-    E = (err / D * (1 + gamma(k + 2)) + np.abs(F) * gamma(k + 2)) * (1 + gamma(4)) * SLACK
+    E = (err / D * (1 + gamma(k + 2)) + np.abs(F) * gamma(k + 2)) * (1 + gamma(4)) * SLACK + 2 * ETA
     return F, E
 
 
