@@ -139,7 +139,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     times = [float(t) for t in a.times.split(",")]
     print(f"{'case':<16} {'MC share':>18} {'s':>4}  {'whole boxes [lower, upper] gap':<40} "
-          f"{'partial [lower, upper] gap':<40} ratio")
+          f"{'partial [lower, upper] gap':<40} ratio  order")
     ratios = []
     gaps = []
     runs = []  # (case, seconds, gap) of the new bookkeeping
@@ -155,12 +155,13 @@ def main(argv=None):
                     continue
                 opts = nnverify.VerifyOptions(timeout=t, precision=0.0, jobs=a.jobs, partial=new, fold=new,
                                               method=a.method)
-                r = nnverify.verify(net, prop, opts).violation_rate
+                res = nnverify.verify(net, prop, opts)
+                r = res.violation_rate
                 ok = r.lower - 4 * se <= p <= r.upper + 4 * se
                 row.append((r, ok))
             (w, wok), (q, qok) = row
             gaps.append(q.gap)
-            runs.append((name, t, q.gap))
+            runs.append((name, t, q.gap, res.gap_order))
             old = f"{'-':<40}"
             if w is not None:
                 ratio = w.gap / q.gap if q.gap > 0 else float("inf")
@@ -168,7 +169,8 @@ def main(argv=None):
                 old = f"[{w.lower:.5f}, {w.upper:.5f}] {w.gap:.5f} {'ok' if wok else 'MISS':<4}    "
             print(f"{name:<16} {p:>10.5f} ±{4 * se:.5f} {t:>4.0f}  {old} "
                   f"[{q.lower:.5f}, {q.upper:.5f}] {q.gap:.5f} {'ok' if qok else 'MISS':<4}     "
-                  f"{f'{ratio:.1f}x' if w is not None else ''}", flush=True)
+                  f"{f'{ratio:.1f}x' if w is not None else '':<6} "
+                  f"{'' if res.gap_order is None else f'p={res.gap_order:.2f}'}", flush=True)
     if gaps:
         print(f"new bookkeeping: max gap {max(gaps):.5f}, mean {np.mean(gaps):.5f} over {len(gaps)} runs")
     if ratios:
@@ -178,16 +180,26 @@ def main(argv=None):
 
 
 def target_lines(runs):
-    """One line per issue-12 mark that this run measured (at its budget): met or not, and by how much."""
+    """One line per issue-12 mark that this run measured (at its budget): met or not, and by how much;
+    for a mark not met, the boxes it would take at the order the searches' gaps fell (``gap_order``,
+    of the worst run for a mark on each run, the median for a mark on the mean): an extrapolation."""
     out = []
     for prefix, seconds, how, mark in TARGETS:
-        mine = [g for name, t, g in runs if name.startswith(prefix) and t == seconds]
+        mine = [(g, order) for name, t, g, order in runs if name.startswith(prefix) and t == seconds]
         if not mine:
             continue
-        value = float(np.mean(mine)) if how == "mean" else max(mine)
+        if how == "mean":
+            value = float(np.mean([g for g, _ in mine]))
+            orders = [o for _, o in mine if o is not None]
+            order = float(np.median(orders)) if orders else None
+        else:
+            value, order = max(mine, key=lambda m: m[0])
         what = "mean gap" if how == "mean" else "largest gap"
-        out.append(f"target {prefix} {what} <= {mark:g} at {seconds:g} s: {value:.5f} over {len(mine)} runs, "
-                   f"{'met' if value <= mark else 'NOT met'}")
+        line = (f"target {prefix} {what} <= {mark:g} at {seconds:g} s: {value:.5f} over {len(mine)} runs, "
+                f"{'met' if value <= mark else 'NOT met'}")
+        if value > mark and order is not None:
+            line += f" (at the order its gap fell, p={order:.2f}: ~{(value / mark) ** (1 / order):.2g}x the boxes)"
+        out.append(line)
     return out
 
 
