@@ -145,3 +145,57 @@ def test_partial_volumes_are_off_in_decide_mode_and_for_interval_bounds():
     for opts in (nnverify.VerifyOptions(method="interval", max_boxes=50, jobs=1),
                  nnverify.VerifyOptions(decide=True, max_boxes=50, jobs=1)):
         assert "partial_safe" not in nnverify.verify(net, prop, opts).volumes
+
+
+def test_two_rows_of_a_wedge_hand_computed():
+    """On [-1, 1]^2, U0 = x and U1 = x + 0.1 y: violated where x <= min(0, -0.1 y), share
+    (1 + 0.95) / 4 = 0.4875. Bonferroni gives 1 - 0.5 - 0.5 = 0; the inner half-space W = U1 +
+    (U0 - U1 + 0.1) / 2 = x + 0.05 y + 0.05 (D = -0.1 y in [-0.1, 0.1], slope 1/2) gives
+    {x <= -0.05 - 0.05 y}: (2 - 0.1) / 4 = 0.475."""
+    lo, hi = -np.ones((1, 2)), np.ones((1, 2))
+    aff = _affine([[[1.0, 0.0], [1.0, 0.1]]], [[0.0, 0.0]])
+    _, viol = proved_fractions(None, aff, [np.array([0, 1])], lo, hi)
+    assert 0.475 - 1e-9 <= viol[0] <= 0.475
+
+
+def test_inner_max_is_above_every_row_in_exact_arithmetic(rng):
+    from fractions import Fraction
+
+    from nnverify.search.partial import inner_max
+
+    for trial in range(40):
+        n, r, d = 5, int(rng.integers(2, 6)), int(rng.integers(1, 6))
+        scale = 10.0 ** rng.uniform(-8, 8, size=(n, r, d))
+        coef = rng.normal(size=(n, r, d)) * scale
+        const = rng.normal(size=(n, r)) * 10.0 ** rng.uniform(-8, 8, size=(n, r))
+        lo = rng.normal(size=(n, d)) * 10.0 ** rng.uniform(-3, 3)
+        hi = lo + rng.random((n, d)) * rng.choice([0.0, 1e-6, 1.0, 100.0], size=(n, d))
+        c, k = inner_max(coef, const, lo, hi)
+        for i in range(n):
+            if not np.isfinite(k[i]):
+                continue
+            corners = np.where((np.arange(1 << d)[:, None] >> np.arange(d)) & 1, hi[i], lo[i])
+            pts = np.vstack([lo[i] + rng.random((8, d)) * (hi[i] - lo[i]), corners])  # the corners: D's extremes
+            for x in pts:
+                fx = [Fraction(float(v)) for v in x]
+                w = sum(Fraction(float(a)) * b for a, b in zip(c[i], fx)) + Fraction(float(k[i]))
+                top = max(sum(Fraction(float(a)) * b for a, b in zip(coef[i, j], fx)) + Fraction(float(const[i, j]))
+                          for j in range(r))
+                assert w >= top, (trial, i)
+
+
+def test_violated_fractions_of_several_rows_are_below_the_sampled_shares(rng):
+    """Four rows that differ a little (as the margins of one alternative often do): each holds on
+    about half the box, so Bonferroni proves nothing, the inner half-space most of their intersection."""
+    n, d, r = 40, 3, 4
+    lo = rng.normal(size=(n, d))
+    hi = lo + rng.random((n, d))
+    cu = rng.normal(size=(n, 1, d)) + 0.1 * rng.normal(size=(n, r, d))
+    ku = -(cu * (lo + hi)[:, None, :] / 2).sum(axis=2) + 0.05 * rng.normal(size=(n, r))
+    _, viol = proved_fractions(None, (cu, ku), [np.array([0, 1, 2, 3])], lo, hi)
+    mc = []
+    for i in range(n):
+        x = lo[i] + rng.random((20000, d)) * (hi[i] - lo[i])
+        mc.append(np.mean(np.all(x @ cu[i].T + ku[i] <= 0, axis=1)))
+        assert viol[i] <= mc[-1] + 5 * np.sqrt(0.25 / 20000)
+    assert np.mean(viol) > 0.5 * np.mean(mc) > 0.1
