@@ -199,3 +199,12 @@ def test_violated_fractions_of_several_rows_are_below_the_sampled_shares(rng):
         mc.append(np.mean(np.all(x @ cu[i].T + ku[i] <= 0, axis=1)))
         assert viol[i] <= mc[-1] + 5 * np.sqrt(0.25 / 20000)
     assert np.mean(viol) > 0.5 * np.mean(mc) > 0.1
+
+
+def test_inner_max_works_in_float64_whatever_it_is_given():
+    """Found by review: float32 coefficients were combined in float32 while charged float64's rounding."""
+    from nnverify.search.partial import inner_max
+
+    coef = np.array([[[1.0, 0.0], [1.0, 0.1]]], dtype=np.float32)
+    c, k = inner_max(coef, np.zeros((1, 2), dtype=np.float32), -np.ones((1, 2), np.float32), np.ones((1, 2), np.float32))
+    assert c.dtype == np.float64 and k.dtype == np.float64

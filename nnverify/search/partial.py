@@ -56,6 +56,8 @@ def inner_max(coef, const, lower, upper):
     constant is raised by the error of its coefficients over the box (``max |x|`` per input) and of
     its own sum; a non-finite value leaves a function that proves nothing (NaN or an infinite constant,
     which :func:`~nnverify.spec.halfspace.fast_shares_below` counts as share 0)."""
+    # float64 throughout: the charges below are float64's (a float32 input would round coarser)
+    coef, const, lower, upper = (np.asarray(a, dtype=np.float64) for a in (coef, const, lower, upper))
     n, r, d = coef.shape
     xmax = np.maximum(np.abs(lower), np.abs(upper))
     c, k = coef[:, 0].copy(), const[:, 0].copy()
