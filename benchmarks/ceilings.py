@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import violation_rate  # noqa: E402
-from splits import undecided  # noqa: E402
+from splits import undecided, unknown  # noqa: E402
 
 import nnverify  # noqa: E402
 from nnverify.bounds import get_method  # noqa: E402
@@ -43,14 +43,6 @@ from nnverify.bounds.crown import crown_bounds  # noqa: E402
 from nnverify.model.layers import ReLU  # noqa: E402
 from nnverify.model.network import forward_layers  # noqa: E402
 from nnverify.search.compiled import CompiledProperty  # noqa: E402
-from nnverify.search.kernel import proved_parts  # noqa: E402
-
-
-def unknown(compiled, bounds, lower, upper):
-    """Per box, the share its bounds leave unknown (0 for a box proved safe or violated whole)."""
-    safe, violated = compiled.classify(bounds.lower, bounds.upper)
-    f = proved_parts(compiled, bounds.affine_lower, bounds.affine_upper, lower, upper)
-    return np.where(safe | violated, 0.0, 1.0 - f.sum(axis=1))
 
 
 def sampled_unknown(compiled, bounds, X):

@@ -38,12 +38,17 @@ from nnverify.search.kernel import alternative_hit, proved_parts  # noqa: E402
 from nnverify.search.split import SPLITS, target_rows  # noqa: E402
 
 
+def unknown(compiled, bounds, lower, upper):
+    """Per box, the share its bounds leave unknown (0 for a box proved safe or violated whole)."""
+    safe, violated = compiled.classify(bounds.lower, bounds.upper)
+    f = proved_parts(compiled, bounds.affine_lower, bounds.affine_upper, lower, upper)
+    return np.where(safe | violated, 0.0, 1.0 - f.sum(axis=1))
+
+
 def unknown_share(compiled, lower, upper):
-    """Per box, the share its crown bounds leave unknown (0 for a box proved safe or violated whole)."""
+    """Per box, the share its crown bounds leave unknown, and those bounds."""
     b = get_method("crown")(compiled.layers, lower, upper, keep=True)
-    safe, violated = compiled.classify(b.lower, b.upper)
-    f = proved_parts(compiled, b.affine_lower, b.affine_upper, lower, upper)
-    return np.where(safe | violated, 0.0, 1.0 - f.sum(axis=1)), b
+    return unknown(compiled, b, lower, upper), b
 
 
 def undecided(name, net, prop, boxes, sample, split="relax", rng=None):
