@@ -241,13 +241,6 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     return lo, hi
 
 
-def _meet(bounds, known):
-    """``(lower, upper)`` bounds intersected with ``known`` ones (None: as they are)."""
-    if known is None:
-        return bounds
-    return np.fmax(bounds[0], known[0]), np.fmin(bounds[1], known[1])
-
-
 def _first_refined(layers) -> int:
     """The index of the first ReLU or LeakyReLU whose bounds crown refines (two activations or more
     below it, an affine layer right before it), or ``len(layers)``."""
@@ -284,7 +277,9 @@ def _forward(layers, lower, upper, prior, upper_needed: bool):
         fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
         return fwd, cut
     head = linear_bounds(layers[:cut], lower, upper, keep=True, prior=None if prior is None else prior[:cut])
-    entering = _meet((head.lower, head.upper), None if prior is None else prior[cut])  # layers[cut]
+    entering = (head.lower, head.upper)  # layers[cut]
+    if prior is not None and prior[cut] is not None:
+        entering = (np.fmax(entering[0], prior[cut][0]), np.fmin(entering[1], prior[cut][1]))
     return Bounds(*entering, tuple(head.pre) + (entering,) + (None,) * (len(layers) - cut - 1)), cut
 
 
@@ -314,10 +309,12 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
         if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
             if pre[k + 1] is not None:  # the activation of the refined bounds, kept inside the forward ones
-                pre[k + 1] = _meet(IBP[type(layer)](layer, *pre[k]), pre[k + 1])
+                act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
+                pre[k + 1] = (np.fmax(pre[k + 1][0], act_lo), np.fmin(pre[k + 1][1], act_hi))
         if pre[k + 1] is None:  # past the forward pass: the interval image of the (refined) bounds
+            nxt = IBP[type(layer)](layer, *pre[k])
             known = None if prior is None or k + 1 >= len(layers) else prior[k + 1]
-            pre[k + 1] = _meet(IBP[type(layer)](layer, *pre[k]), known)
+            pre[k + 1] = nxt if known is None else (np.fmax(nxt[0], known[0]), np.fmin(nxt[1], known[1]))
         if not layer.is_affine:
             activations += 1
         data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))
