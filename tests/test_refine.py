@@ -186,32 +186,27 @@ def test_a_frontier_past_its_limit_goes_depth_first_only_while_it_is():
     assert f.pop(2)[0][:, 0].tolist() == [5.0, 0.0]
 
 
-def test_crowns_forward_pass_stops_where_its_linear_functions_are_not_needed():
-    """``linear`` runs up to the affine layer before the first refined ReLU (past it, crown takes the
-    interval image of the refined bounds), or, without one and with both output bounds wanted, up to
-    the last activation; the bounds entering the layers before that are ``linear``'s. Without the
-    output's upper bounds from the backward pass and no refined layer, ``linear`` runs through."""
+def test_crowns_forward_pass_takes_intervals_for_the_last_two_layers_only_when_both_output_bounds_come_back():
+    """With ``upper_needed`` the backward pass replaces both output bounds, so the forward pass runs
+    the last activation and affine layer by intervals: every bound entering a layer is still
+    ``linear``'s, the outputs' are the interval image of the last two layers. Without it the forward
+    upper bounds are the answer, and they stay ``linear``'s."""
     from nnverify.bounds.crown import _forward
+    from nnverify.bounds.interval import interval_bounds
 
     rng = np.random.default_rng(5)
-    for sizes, want_cut in (([3, 8, 8, 2], 3), ([3, 8, 8, 8, 8, 2], 4)):
-        layers = random_net(rng, sizes).layers
-        lo, hi = random_box(rng, 3, 0.5)
-        lo, hi = lo[None], hi[None]
-        full = linear_bounds(layers, lo, hi, keep=True)
-        got, cut = _forward(layers, lo, hi, None, True)
-        assert cut == want_cut and len(got.pre) == len(layers)
-        for k in range(cut + 1):
-            assert np.array_equal(got.pre[k][0], full.pre[k][0]) and np.array_equal(got.pre[k][1], full.pre[k][1])
-        assert all(p is None for p in got.pre[cut + 1:])
-        out = forward_layers(layers, uniform(rng, lo[0], hi[0], 2000), keep=True)
-        for upper_needed in (True, False):
-            both = crown_bounds(layers, lo, hi, keep=True, upper_needed=upper_needed)
-            assert np.all(out[-1] >= both.lower) and np.all(out[-1] <= both.upper)
-            for k, (p_lo, p_hi) in enumerate(both.pre):
-                assert np.all(out[k] >= p_lo) and np.all(out[k] <= p_hi), k
-    layers = random_net(rng, [3, 8, 8, 2]).layers
-    lower_only, cut = _forward(layers, lo, hi, None, False)
+    layers = random_net(rng, [3, 8, 8, 8, 2]).layers
+    lo, hi = random_box(rng, 3, 0.5)
+    lo, hi = lo[None], hi[None]
     full = linear_bounds(layers, lo, hi, keep=True)
-    assert cut == len(layers)
+    got = _forward(layers, lo, hi, None, True)
+    assert len(got.pre) == len(layers)
+    for (a_lo, a_hi), (b_lo, b_hi) in zip(got.pre, full.pre):
+        assert np.array_equal(a_lo, b_lo) and np.array_equal(a_hi, b_hi)
+    tail = interval_bounds(layers[-2:], *full.pre[-2])
+    assert np.array_equal(got.lower, tail.lower) and np.array_equal(got.upper, tail.upper)
+    lower_only = _forward(layers, lo, hi, None, False)
     assert np.array_equal(lower_only.lower, full.lower) and np.array_equal(lower_only.upper, full.upper)
+    out = forward_layers(layers, uniform(rng, lo[0], hi[0], 2000))[-1]
+    both = crown_bounds(layers, lo, hi)
+    assert np.all(out >= both.lower) and np.all(out <= both.upper)

@@ -16,9 +16,8 @@ for ``-a``.
 Which bounds are built this way:
 
 * the **intermediate** bounds of every ReLU with two activations or more below it, for the units that
-  the forward bounds leave unstable (a stable unit's relaxation is exact whatever its bounds): the
-  ``linear`` ones up to the first such ReLU, the interval image of the refined bounds past it
-  (:func:`_forward`). This is what makes the method tight: the forward bounds keep a unit's upper and lower
+  the forward ``linear`` bounds leave unstable (a stable unit's relaxation is exact whatever its
+  bounds). This is what makes the method tight: the forward bounds keep a unit's upper and lower
   functions apart and lose the cancellations between them where a later unit adds them with weights
   of both signs, the backward ones do not. With one activation below, there is nothing to cancel and
   both give the same bounds, so those are left alone. Layer by layer, each refined layer's
@@ -48,7 +47,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from nnverify.bounds.base import Bounds
-from nnverify.bounds.interval import IBP
+from nnverify.bounds.interval import IBP, interval_bounds
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
@@ -241,46 +240,18 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     return lo, hi
 
 
-def _first_refined(layers) -> int:
-    """The index of the first ReLU or LeakyReLU whose bounds crown refines (two activations or more
-    below it, an affine layer right before it), or ``len(layers)``."""
-    activations = 0
-    for k, layer in enumerate(layers):
-        if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
-            return k
-        if not layer.is_affine:
-            activations += 1
-    return len(layers)
-
-
 def _forward(layers, lower, upper, prior, upper_needed: bool):
-    """The forward bounds crown starts from, as ``(bounds, cut)``: ``linear``'s through ``layers[:cut]``;
-    the bounds entering the layers from ``cut`` on are left to :func:`crown_bounds` (None in ``pre``).
-
-    * With a refined layer, ``cut`` is the affine layer before the first one: from there on each
-      layer's bounds are the interval image of the bounds entering it, once those are refined
-      (DeepPoly's order). The linear functions past that point only chose which units to refine and
-      were intersected with the refined bounds: on ACAS Xu property 2 they cost a fifth of a rate
-      search's time and, left out, 4 % more units are refined and the gap at the same 60,000 boxes
-      is 0.5 % larger (docs/benchmarks.md).
-    * Without one, where the outputs' backward pass computes both their bounds (``upper_needed``) and
-      the chain ends in an activation and an affine layer, those two take the interval rule (``cut``
-      is the activation): their linear functions would only bound the outputs, which the backward
-      bounds replace (on the retraction and ACAS Xu frontiers the forward output bounds were never the
-      tighter lower ones), and they were a quarter of a rate search on a two-layer policy.
-    * Otherwise ``linear`` runs through every layer (``cut = len(layers)``)."""
-    cut = _first_refined(layers) - 1
-    if cut >= len(layers) - 1:
-        tail = upper_needed and len(layers) > 2 and layers[-1].is_affine and not layers[-2].is_affine
-        cut = len(layers) - 2 if tail else len(layers)
-    if cut >= len(layers):
-        fwd = linear_bounds(layers, lower, upper, keep=True, prior=prior)
-        return fwd, cut
-    head = linear_bounds(layers[:cut], lower, upper, keep=True, prior=None if prior is None else prior[:cut])
-    entering = (head.lower, head.upper)  # layers[cut]
-    if prior is not None and prior[cut] is not None:
-        entering = (np.fmax(entering[0], prior[cut][0]), np.fmin(entering[1], prior[cut][1]))
-    return Bounds(*entering, tuple(head.pre) + (entering,) + (None,) * (len(layers) - cut - 1)), cut
+    """The forward bounds crown starts from: ``linear``'s, except that where the outputs' backward
+    pass computes both their bounds (``upper_needed``) and the chain ends in an activation and an
+    affine layer, those two take the interval rule: their linear functions would only bound the
+    outputs forwards, which the backward bounds replace (on the retraction and ACAS Xu frontiers the
+    forward output bounds were never the tighter lower ones, and the tighter upper ones for 2 % of
+    ACAS Xu's rows), and they were a quarter of a rate search on a two-layer policy."""
+    if not (upper_needed and len(layers) > 2 and layers[-1].is_affine and not layers[-2].is_affine):
+        return linear_bounds(layers, lower, upper, keep=True, prior=prior)
+    head = linear_bounds(layers[:-2], lower, upper, keep=True, prior=None if prior is None else prior[:-2])
+    tail = interval_bounds(layers[-2:], head.lower, head.upper, keep=True, prior=None if prior is None else prior[-2:])
+    return Bounds(tail.lower, tail.upper, tuple(head.pre) + tuple(tail.pre))
 
 
 def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None,
@@ -299,26 +270,22 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     of the outputs' backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); the refinement of
     the units before each ReLU keeps crown's own slopes.
     """
-    fwd, cut = _forward(layers, lower, upper, prior, upper_needed)
+    fwd = _forward(layers, lower, upper, prior, upper_needed)
     if not any(layer.is_affine for layer in layers):
         return fwd if keep else Bounds(fwd.lower, fwd.upper)
-    pre = list(fwd.pre) + [(fwd.lower, fwd.upper) if cut >= len(layers) else None]  # pre[k]: entering layer k
+    lo, hi = fwd.lower, fwd.upper
+    pre = list(fwd.pre) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
         if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
-            if pre[k + 1] is not None:  # the activation of the refined bounds, kept inside the forward ones
-                act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
-                pre[k + 1] = (np.fmax(pre[k + 1][0], act_lo), np.fmin(pre[k + 1][1], act_hi))
-        if pre[k + 1] is None:  # past the forward pass: the interval image of the (refined) bounds
-            nxt = IBP[type(layer)](layer, *pre[k])
-            known = None if prior is None or k + 1 >= len(layers) else prior[k + 1]
-            pre[k + 1] = nxt if known is None else (np.fmax(nxt[0], known[0]), np.fmin(nxt[1], known[1]))
+            out_lo, out_hi = pre[k + 1]  # the activation of the refined bounds, kept inside the forward ones
+            act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
+            pre[k + 1] = (np.fmax(out_lo, act_lo), np.fmin(out_hi, act_hi))
         if not layer.is_affine:
             activations += 1
         data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))
-    lo, hi = pre[-1]
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()
