@@ -54,6 +54,7 @@ import numpy as np
 from nnverify.bounds import get_method
 from nnverify.bounds.prior import Prior
 from nnverify.errors import OptionsError
+from nnverify.heap import keep_freed_memory
 from nnverify.model.load import load_model
 from nnverify.model.network import Dense
 from nnverify.report.result import Result, Status, StopReason
@@ -137,6 +138,7 @@ def verify(net, prop: Property, options: VerifyOptions | None = None, progress=N
     opts = replace(options or VerifyOptions(), **overrides).validated()
     net = load_model(net)
     prop.check_model(net)
+    keep_freed_memory()  # the batches' temporaries reuse freed memory (nnverify.heap)
     return _Search(net, prop, opts, progress).run()
 
 

@@ -34,6 +34,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from nnverify.bounds.base import Bounds
+from nnverify.heap import keep_freed_memory
 
 _pool = None
 _pool_workers = 0
@@ -70,6 +71,7 @@ def _init_worker(parent: int, watch_parent: bool):
         if os.getppid() != parent:  # the parent died before the line above
             os._exit(0)
     threadpool_limits(1, user_api="blas")
+    keep_freed_memory()
 
 
 def _get_pool(workers: int):

@@ -35,6 +35,7 @@ from ray.exceptions import RayError, RayTaskError
 from threadpoolctl import threadpool_limits
 
 from nnverify.errors import OptionsError
+from nnverify.heap import keep_freed_memory
 from nnverify.search.parallel import PartedBound, depth_keyword
 from nnverify.search.pools import check_ray_address
 
@@ -90,6 +91,7 @@ class _Worker:
 
     def __init__(self):
         threadpool_limits(1, user_api="blas")  # one process per CPU, as the fork pool's workers
+        keep_freed_memory()  # as theirs (nnverify.heap)
         self.held = {}
 
     def hold(self, token, fn_layers):
