@@ -317,7 +317,7 @@ def test_a_search_whose_actor_dies_still_gives_the_right_answer(tmp_path, monkey
     # smear splits: with relax's the search is over before it needs the actors
     here = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2, split="smear"))
     marker = tmp_path / "died"
-    monkeypatch.setattr(engine, "get_method", lambda name: crash_once(get_method(name), marker))
+    monkeypatch.setattr(engine, "get_method", lambda name, **kw: crash_once(get_method(name, **kw), marker))
     there = verify(net, prop, VerifyOptions(decide=True, timeout=60, jobs=2, executor="ray", split="smear"))
     assert marker.exists()  # an actor died mid-search
     assert there.status == here.status == Status.VERIFIED

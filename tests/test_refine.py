@@ -187,10 +187,10 @@ def test_a_frontier_past_its_limit_goes_depth_first_only_while_it_is():
 
 
 def test_crowns_forward_pass_takes_intervals_for_the_last_two_layers_only_when_both_output_bounds_come_back():
-    """With ``upper_needed`` the backward pass replaces both output bounds, so the forward pass runs
-    the last activation and affine layer by intervals: every bound entering a layer is still
-    ``linear``'s, the outputs' are the interval image of the last two layers. Without it the forward
-    upper bounds are the answer, and they stay ``linear``'s."""
+    """With ``upper_needed`` the backward pass replaces both output bounds, so the forward pass stops
+    before the last activation and affine layer, which take the interval rule: every bound entering a
+    layer before them is still ``linear``'s, the outputs' forward bounds the interval image of the
+    last two layers. Without it the forward upper bounds are the answer, and they stay ``linear``'s."""
     from nnverify.bounds.crown import _forward
     from nnverify.bounds.interval import interval_bounds
 
@@ -199,14 +199,61 @@ def test_crowns_forward_pass_takes_intervals_for_the_last_two_layers_only_when_b
     lo, hi = random_box(rng, 3, 0.5)
     lo, hi = lo[None], hi[None]
     full = linear_bounds(layers, lo, hi, keep=True)
-    got = _forward(layers, lo, hi, None, True)
-    assert len(got.pre) == len(layers)
-    for (a_lo, a_hi), (b_lo, b_hi) in zip(got.pre, full.pre):
+    got, cut = _forward(layers, lo, hi, None, True)
+    assert cut == len(layers) - 2 and len(got.pre) == len(layers) and got.pre[-1] is None
+    for (a_lo, a_hi), (b_lo, b_hi) in zip(got.pre[:-1], full.pre[:-1]):
         assert np.array_equal(a_lo, b_lo) and np.array_equal(a_hi, b_hi)
-    tail = interval_bounds(layers[-2:], *full.pre[-2])
-    assert np.array_equal(got.lower, tail.lower) and np.array_equal(got.upper, tail.upper)
-    lower_only = _forward(layers, lo, hi, None, False)
+    tail = interval_bounds(layers[-2:], *full.pre[-2], keep=True)
+    both = crown_bounds(layers, lo, hi, keep=True)
+    assert np.array_equal(both.pre[-1][0], tail.pre[-1][0]) and np.array_equal(both.pre[-1][1], tail.pre[-1][1])
+    lower_only, cut = _forward(layers, lo, hi, None, False)
+    assert cut == len(layers)
     assert np.array_equal(lower_only.lower, full.lower) and np.array_equal(lower_only.upper, full.upper)
     out = forward_layers(layers, uniform(rng, lo[0], hi[0], 2000))[-1]
-    both = crown_bounds(layers, lo, hi)
     assert np.all(out >= both.lower) and np.all(out <= both.upper)
+
+
+def test_the_lazy_forward_pass_stops_before_the_first_refined_relu_only_when_every_later_one_is_refined():
+    """``lazy``: ``linear`` runs up to the affine layer before the first refined ReLU (the third
+    activation), and past it each layer's bounds are the interval image of the refined ones; every
+    bound, entering each layer and of the outputs, holds at sampled points. A tanh past that point
+    (not refined: its bounds would be the interval image of interval images) keeps the full pass, as
+    does a chain with no refined ReLU (two hidden layers)."""
+    from nnverify.bounds.crown import _forward, _lazy_cut
+
+    rng = np.random.default_rng(7)
+    layers = random_net(rng, [3, 8, 8, 8, 8, 2]).layers  # Dense ReLU x4, Dense: the third ReLU is layers[5]
+    assert _lazy_cut(layers) == 4
+    assert _lazy_cut(random_net(rng, [3, 8, 8, 8, 8, 2], ("relu", "tanh")).layers) is None
+    assert _lazy_cut(random_net(rng, [3, 8, 8, 2]).layers) is None
+    for _ in range(20):
+        lo, hi = random_box(rng, 3, 0.5)
+        lo, hi = lo[None], hi[None]
+        full = linear_bounds(layers, lo, hi, keep=True)
+        got, cut = _forward(layers, lo, hi, None, True, lazy=True)
+        assert cut == 4 and all(p is None for p in got.pre[cut + 1:])
+        for k in range(cut + 1):
+            assert np.array_equal(got.pre[k][0], full.pre[k][0]) and np.array_equal(got.pre[k][1], full.pre[k][1])
+        out = forward_layers(layers, uniform(rng, lo[0], hi[0], 2000), keep=True)
+        for upper_needed in (True, False):
+            b = crown_bounds(layers, lo, hi, keep=True, upper_needed=upper_needed, lazy=True)
+            assert np.all(out[-1] >= b.lower) and np.all(out[-1] <= b.upper)
+            for k, (p_lo, p_hi) in enumerate(b.pre):
+                assert np.all(out[k] >= p_lo) and np.all(out[k] <= p_hi), k
+
+
+def test_searches_use_the_lazy_variant_and_compute_bounds_the_full_one():
+    from nnverify.bounds import METHODS, SEARCH, get_method
+
+    assert get_method("crown", search=True) is SEARCH["crown"] and get_method("crown") is METHODS["crown"]
+    assert get_method("alpha", search=True) is SEARCH["alpha"]
+    assert get_method("linear", search=True) is METHODS["linear"]
+    rng = np.random.default_rng(3)
+    net = random_net(rng, [3, 8, 8, 8, 8, 2])
+    lo, hi = random_box(rng, 3, 0.5)
+    lo, hi = lo[None], hi[None]
+    lazy = SEARCH["crown"](net.layers, lo, hi, keep=True)
+    cut = crown_bounds(net.layers, lo, hi, keep=True, lazy=True)
+    assert np.array_equal(lazy.lower, cut.lower) and np.array_equal(lazy.upper, cut.upper)
+    full = METHODS["crown"](net.layers, lo, hi, keep=True)  # the full pass: other bounds past the cut
+    assert not all(np.array_equal(a[1], b[1]) for a, b in zip(lazy.pre, full.pre))

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnverify.bounds.alpha import alpha_bounds
+from nnverify.bounds.alpha import alpha_bounds, alpha_search_bounds
 from nnverify.bounds.base import Bounds
-from nnverify.bounds.crown import crown_bounds
+from nnverify.bounds.crown import crown_bounds, crown_search_bounds
 from nnverify.bounds.interval import interval_bounds
 from nnverify.bounds.linear import linear_bounds
 from nnverify.errors import OptionsError, PropertyError
@@ -57,7 +57,19 @@ METHODS = {
 }
 
 
-def get_method(name: str):
+#: the variants a search bounds its boxes with, where one differs from the method of that name: crown
+#: and alpha with ``lazy=True`` (:func:`~nnverify.bounds.crown.crown_bounds`: the forward linear pass
+#: stops before the first refined ReLU; faster, and not always as tight as ``linear``)
+SEARCH = {
+    "crown": _Valid(crown_search_bounds),
+    "alpha": _Valid(alpha_search_bounds),
+}
+
+
+def get_method(name: str, search: bool = False):
+    """The bound method of that name; ``search=True``: the variant a search uses (:data:`SEARCH`)."""
+    if search and name in SEARCH:
+        return SEARCH[name]
     try:
         return METHODS[name]
     except KeyError:

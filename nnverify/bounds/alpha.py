@@ -148,7 +148,14 @@ def _value_and_gradient(layers, data, lam, alpha, lower, upper, gradient: bool =
     return val, grad
 
 
-def alpha_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
-    """crown's bounds with the ReLU lower slopes of the output rows optimised (:func:`optimise_slopes`)."""
+def alpha_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None,
+                 lazy: bool = False):
+    """crown's bounds with the ReLU lower slopes of the output rows optimised (:func:`optimise_slopes`);
+    ``lazy`` as for :func:`~nnverify.bounds.crown.crown_bounds`."""
     return crown_bounds(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior,
-                        optimise=optimise_slopes)
+                        optimise=optimise_slopes, lazy=lazy)
+
+
+def alpha_search_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    """:func:`alpha_bounds` with ``lazy=True``: the variant a search uses."""
+    return alpha_bounds(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, lazy=True)

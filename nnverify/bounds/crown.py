@@ -29,7 +29,8 @@ Each step's rounding is bounded a priori (Higham's gamma on the sums of absolute
 bounds of ``v`` sizing the products' errors; each step's docstring gives its argument) and
 subtracted, so every bound holds for the real-number semantics of the stored weights. Results are
 intersected with the forward bounds, so the method is never looser than ``linear`` (nor than
-``interval``).
+``interval``), except in the ``lazy`` variant that searches use (:func:`crown_bounds`), which skips
+most of the forward linear pass on deep ReLU networks and is never looser than ``interval``.
 
 Cost: the forward pass, then per unstable unit and per layer below it a product of a ``(2, units)``
 row pair with the layer's weights (gathered over all boxes of the batch, so the work is proportional
@@ -47,7 +48,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from nnverify.bounds.base import Bounds
-from nnverify.bounds.interval import IBP, interval_bounds
+from nnverify.bounds.interval import IBP
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
 from nnverify.fparith import ETA, SLACK, U, down, gamma, up
@@ -240,22 +241,63 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     return lo, hi
 
 
-def _forward(layers, lower, upper, prior, upper_needed: bool):
-    """The forward bounds crown starts from: ``linear``'s, except that where the outputs' backward
-    pass computes both their bounds (``upper_needed``) and the chain ends in an activation and an
-    affine layer, those two take the interval rule: their linear functions would only bound the
-    outputs forwards, which the backward bounds replace (on the retraction and ACAS Xu frontiers the
-    forward output bounds were never the tighter lower ones, and the tighter upper ones for 2 % of
-    ACAS Xu's rows), and they were a quarter of a rate search on a two-layer policy."""
-    if not (upper_needed and len(layers) > 2 and layers[-1].is_affine and not layers[-2].is_affine):
-        return linear_bounds(layers, lower, upper, keep=True, prior=prior)
-    head = linear_bounds(layers[:-2], lower, upper, keep=True, prior=None if prior is None else prior[:-2])
-    tail = interval_bounds(layers[-2:], head.lower, head.upper, keep=True, prior=None if prior is None else prior[-2:])
-    return Bounds(tail.lower, tail.upper, tuple(head.pre) + tuple(tail.pre))
+def _refined(layers, k, activations) -> bool:
+    """Whether crown refines the bounds entering ``layers[k]`` (``activations`` below it): a ReLU or
+    LeakyReLU right after an affine layer, with two activations or more below it."""
+    return type(layers[k]) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine
+
+
+def _lazy_cut(layers) -> int | None:
+    """The affine layer before the first refined activation, when every activation from there on is
+    refined too; else None."""
+    activations, first = 0, None
+    for k, layer in enumerate(layers):
+        if not layer.is_affine:
+            if _refined(layers, k, activations):
+                first = k if first is None else first
+            elif first is not None:
+                return None
+            activations += 1
+    return None if first is None else first - 1
+
+
+def _forward(layers, lower, upper, prior, upper_needed: bool, lazy: bool = False):
+    """The forward bounds crown starts from, as ``(bounds, cut)``: ``linear``'s through ``layers[:cut]``;
+    the bounds entering the layers past ``cut`` are left to :func:`crown_bounds` (None in ``pre``).
+
+    * ``lazy``, when every activation from the first refined one on is refined: ``cut`` is the affine
+      layer before the first one. From there on each layer's bounds are the interval image of the
+      bounds entering it, once those are refined (DeepPoly's order): the linear functions past that
+      point only chose which units to refine and were intersected with the refined bounds. (The
+      outputs are then no longer intersected with ``linear``'s, so they may come out looser than
+      those, never than ``interval``'s.)
+    * Otherwise, where the outputs' backward pass computes both their bounds (``upper_needed``) and
+      the chain ends in an activation and an affine layer, those two take the interval rule (``cut``
+      is the activation): their linear functions would only bound the outputs, which the backward
+      bounds replace (on the retraction and ACAS Xu frontiers the forward output bounds were never the
+      tighter lower ones, and the tighter upper ones for 2 % of ACAS Xu's rows), and they were a
+      quarter of a rate search on a two-layer policy.
+    * Otherwise ``linear`` runs through every layer (``cut = len(layers)``)."""
+    cut = _lazy_cut(layers) if lazy else None
+    if cut is None:
+        tail = upper_needed and len(layers) > 2 and layers[-1].is_affine and not layers[-2].is_affine
+        cut = len(layers) - 2 if tail else len(layers)
+    if cut >= len(layers):
+        return linear_bounds(layers, lower, upper, keep=True, prior=prior), cut
+    head = linear_bounds(layers[:cut], lower, upper, keep=True, prior=None if prior is None else prior[:cut])
+    entering = (head.lower, head.upper)  # layers[cut]
+    if prior is not None and prior[cut] is not None:
+        entering = (np.fmax(entering[0], prior[cut][0]), np.fmin(entering[1], prior[cut][1]))
+    return Bounds(*entering, tuple(head.pre) + (entering,) + (None,) * (len(layers) - cut - 1)), cut
+
+
+def crown_search_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None):
+    """:func:`crown_bounds` with ``lazy=True``: the variant a search uses."""
+    return crown_bounds(layers, lower, upper, keep=keep, upper_needed=upper_needed, prior=prior, lazy=True)
 
 
 def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = True, prior=None,
-                 optimise=None):
+                 optimise=None, lazy: bool = False):
     """Forward linear bounds, refined backwards for the unstable ReLU units and the outputs.
 
     With ``keep=True`` the :class:`~nnverify.bounds.base.Bounds` also hold ``pre`` (the bounds
@@ -269,23 +311,34 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
     ``optimise(layers, data, lam, lower, upper)``, optional, returns lower slopes for the ReLU layers
     of the outputs' backward pass (:func:`nnverify.bounds.alpha.optimise_slopes`); the refinement of
     the units before each ReLU keeps crown's own slopes.
+
+    ``lazy=True`` stops the forward linear pass at the affine layer before the first refined ReLU when
+    every activation past it is refined too (:func:`_forward`): cheaper, and the bounds are no longer
+    intersected with ``linear``'s, so they may be looser than those (on 2 % of small random ReLU
+    networks, up to 1.4x crown's widths; never looser than ``interval``). The search uses it
+    (:data:`nnverify.bounds.SEARCH`), where it pays: on ACAS Xu 1.2-1.36x the boxes in the same time
+    and a smaller gap, decisions 10 % faster (docs/benchmarks.md).
     """
-    fwd = _forward(layers, lower, upper, prior, upper_needed)
+    fwd, cut = _forward(layers, lower, upper, prior, upper_needed, lazy)
     if not any(layer.is_affine for layer in layers):
         return fwd if keep else Bounds(fwd.lower, fwd.upper)
-    lo, hi = fwd.lower, fwd.upper
-    pre = list(fwd.pre) + [(lo, hi)]  # pre[k]: the bounds entering layer k; pre[-1]: the output's
+    pre = list(fwd.pre) + [(fwd.lower, fwd.upper) if cut >= len(layers) else None]  # pre[k]: entering layer k
     data = []
     activations = 0  # seen so far
     for k, layer in enumerate(layers):
-        if type(layer) in (ReLU, LeakyReLU) and activations >= 2 and layers[k - 1].is_affine:
+        if _refined(layers, k, activations):
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
-            out_lo, out_hi = pre[k + 1]  # the activation of the refined bounds, kept inside the forward ones
-            act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
-            pre[k + 1] = (np.fmax(out_lo, act_lo), np.fmin(out_hi, act_hi))
+            if pre[k + 1] is not None:  # the activation of the refined bounds, kept inside the forward ones
+                act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
+                pre[k + 1] = (np.fmax(pre[k + 1][0], act_lo), np.fmin(pre[k + 1][1], act_hi))
+        if pre[k + 1] is None:  # past the forward pass: the interval image of the (refined) bounds
+            nxt = IBP[type(layer)](layer, *pre[k])
+            known = None if prior is None or k + 1 >= len(layers) else prior[k + 1]
+            pre[k + 1] = nxt if known is None else (np.fmax(nxt[0], known[0]), np.fmin(nxt[1], known[1]))
         if not layer.is_affine:
             activations += 1
         data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))
+    lo, hi = pre[-1]
     m = lo.shape[1]
     start = np.vstack([np.eye(m), -np.eye(m)]) if upper_needed else np.eye(m)
     lam = np.broadcast_to(start, (lower.shape[0], start.shape[0], m)).copy()

@@ -80,7 +80,9 @@ EXACT_ANSWERS = {"safe": Status.VERIFIED, "violated": Status.VIOLATED, "unknown"
 class VerifyOptions:
     """The long tail of options of :func:`verify`; every field has a working default."""
 
-    method: str = "crown"  #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown, alpha)
+    #: bound method, a key of nnverify.bounds.METHODS (interval, linear, crown, alpha); for crown and alpha
+    #: the search takes their variant in nnverify.bounds.SEARCH
+    method: str = "crown"
     split: str = "relax"  #: split heuristic, a key of nnverify.search.split.SPLITS (relax, smear, coef, widest)
     timeout: float | None = 60.0  #: seconds for this property; None for no limit
     max_depth: int = 64  #: a box bisected this many times is left unknown
@@ -149,7 +151,7 @@ class _Search:
     def __init__(self, net, prop, opts, progress):
         self.prop, self.opts, self.progress = prop, opts, progress
         self.compiled = compiled = CompiledProperty.of(net, prop, folding=opts.fold, exact_safety=opts.complete)
-        method, heuristic = get_method(opts.method), SPLITS[opts.split]
+        method, heuristic = get_method(opts.method, search=True), SPLITS[opts.split]
         rng = np.random.default_rng(opts.seed)  # one stream: falsifier, leaf reservoir and estimate draw in turn
         los, his = union(np.array([b.lower for b in prop.domain]), np.array([b.upper for b in prop.domain]),
                          f"property {prop.name!r}")  # disjoint pieces of the union of the property's boxes
