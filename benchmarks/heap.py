@@ -4,7 +4,9 @@ with and without it, in alternating fresh processes (the setting is per process)
     python benchmarks/heap.py                       # Unsafe-PPO T6L 10 s, ACAS Xu 4_5 p2 20 s, 3 rounds
     python benchmarks/heap.py --cases "unsafe_ppo T6L" --seconds 10 --rounds 5
 
-Each round runs every case once with ``NNVERIFY_KEEP_FREED_MEMORY=0`` and once without it (the
+First, one of crown's backward steps alone (``np.minimum(lam, 0) * us`` on (1024, 2, 50) arrays: two
+temporaries of 800 KB freed together), 1,000 times, with and without: page faults and time per call.
+Then each round runs every case once with ``NNVERIFY_KEEP_FREED_MEMORY=0`` and once without it (the
 default), one after the other; it prints each run and, per case, the median ratio of boxes bounded
 (kept / not kept) and of the gaps.
 """
@@ -35,6 +37,33 @@ def child(name, seconds, jobs):
     print(r.boxes, r.violation_rate.gap)
 
 
+MICRO = """
+import resource, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from nnverify.heap import keep_freed_memory
+keep_freed_memory()
+rng = np.random.default_rng(0)
+lam, us = rng.normal(size=(1024, 2, 50)), rng.random((1024, 50))
+step = lambda: np.minimum(lam, 0.0) * us[:, None, :]
+for _ in range(50):
+    step()
+f0, t0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt, time.perf_counter()
+for _ in range(1000):
+    step()
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 1000, (time.perf_counter() - t0) * 1e3)
+"""
+
+
+def micro():
+    for keep in (False, True):
+        env = dict(os.environ, NNVERIFY_KEEP_FREED_MEMORY="1" if keep else "0")
+        out = subprocess.run([sys.executable, "-c", MICRO, str(ROOT)], env=env, capture_output=True, text=True,
+                             check=True).stdout.split()
+        print(f"one backward step, {'kept' if keep else 'not kept':<8}: {float(out[0]):6.1f} page faults, "
+              f"{float(out[1]):6.0f} us a call", flush=True)
+
+
 def run(name, seconds, jobs, keep):
     env = dict(os.environ, NNVERIFY_KEEP_FREED_MEMORY="1" if keep else "0")
     cmd = [sys.executable, __file__, "--child", name, "--seconds", str(seconds)] + (["--jobs", str(jobs)] if jobs else [])
@@ -54,6 +83,7 @@ def main(argv=None):
         return child(a.child, a.seconds, a.jobs)
     cases = [(c, a.seconds or 10.0) for c in a.cases.split(",")] if a.cases else [
         (c, a.seconds or s) for c, s in CASES]
+    micro()
     got = {c: {False: [], True: []} for c, _ in cases}
     for k in range(a.rounds):
         for name, seconds in cases:

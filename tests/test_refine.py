@@ -226,6 +226,13 @@ def test_the_lazy_forward_pass_stops_before_the_first_refined_relu_only_when_eve
     assert _lazy_cut(layers) == 4
     assert _lazy_cut(random_net(rng, [3, 8, 8, 8, 8, 2], ("relu", "tanh")).layers) is None
     assert _lazy_cut(random_net(rng, [3, 8, 8, 2]).layers) is None
+    from nnverify.model.layers import LeakyReLU
+
+    steep = list(layers)
+    steep[7] = LeakyReLU(2.0)  # refined, but relaxed by its interval image's constant lines: full pass
+    assert _lazy_cut(steep) is None
+    steep[7] = LeakyReLU(0.5)
+    assert _lazy_cut(steep) == 4
     for _ in range(20):
         lo, hi = random_box(rng, 3, 0.5)
         lo, hi = lo[None], hi[None]
@@ -257,3 +264,41 @@ def test_searches_use_the_lazy_variant_and_compute_bounds_the_full_one():
     assert np.array_equal(lazy.lower, cut.lower) and np.array_equal(lazy.upper, cut.upper)
     full = METHODS["crown"](net.layers, lo, hi, keep=True)  # the full pass: other bounds past the cut
     assert not all(np.array_equal(a[1], b[1]) for a, b in zip(lazy.pre, full.pre))
+
+
+def test_refinement_does_its_first_dense_step_by_hand_as_the_backward_pass_does_it():
+    """_refine starts each unstable unit's rows at ``+-W[u]`` (the Dense step below the ReLU on the
+    rows ``+-e_u``, exact) instead of running that step: its bounds are the generic backward pass's
+    from the unit rows, to the bit, with a units mask and LeakyReLU too."""
+    from nnverify.bounds.crown import CROWN, _backward, _refine
+    from nnverify.bounds.linear import linear_bounds
+    from nnverify.model.layers import LeakyReLU
+
+    rng = np.random.default_rng(11)
+    for trial in range(12):
+        act = "leaky" if trial % 2 else "relu"
+        layers = list(random_net(rng, [3, 6, 6, 6, 2], act).layers)
+        if trial % 3 == 0:  # a units mask on the refined layer: passed units are not refined
+            kind = LeakyReLU if act == "leaky" else ReLU
+            mask = rng.random(6) < 0.5
+            layers[5] = kind(units=mask) if kind is ReLU else kind(layers[5].alpha, units=mask)
+        lo, hi = random_box(rng, 3, 1.0)
+        lo, hi = np.stack([lo, lo + 0.1]), np.stack([hi, hi + 0.2])
+        fwd = linear_bounds(layers, lo, hi, keep=True)
+        data = [CROWN[type(layer)].data(layer, fwd.pre[k], fwd.pre[k + 1] if k + 1 < len(layers) else (fwd.lower, fwd.upper))
+                for k, layer in enumerate(layers[:5])]
+        got_lo, got_hi = _refine(layers, data, 5, fwd.pre[5], lo, hi)
+        z_lo, z_hi = fwd.pre[5]
+        want_lo, want_hi = z_lo.copy(), z_hi.copy()
+        unstable = (z_lo < 0) & (z_hi > 0)
+        if layers[5].units is not None:
+            unstable &= layers[5].units
+        for b, u in zip(*np.nonzero(unstable)):
+            start = np.zeros((1, 2, 6))
+            start[0, 0, u], start[0, 1, u] = 1.0, -1.0
+            sub = [tuple(a[[b]] for a in dk) for dk in data]
+            val, _, _ = _backward(layers[:5], sub, start, lo[[b]], hi[[b]])
+            want_lo[b, u] = max(want_lo[b, u], val[0, 0])
+            want_hi[b, u] = min(want_hi[b, u], -val[0, 1])
+        assert np.array_equal(got_lo, want_lo) and np.array_equal(got_hi, want_hi)
+        assert unstable.any() or trial  # the first net has units to refine

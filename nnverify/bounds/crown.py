@@ -29,8 +29,9 @@ Each step's rounding is bounded a priori (Higham's gamma on the sums of absolute
 bounds of ``v`` sizing the products' errors; each step's docstring gives its argument) and
 subtracted, so every bound holds for the real-number semantics of the stored weights. Results are
 intersected with the forward bounds, so the method is never looser than ``linear`` (nor than
-``interval``), except in the ``lazy`` variant that searches use (:func:`crown_bounds`), which skips
-most of the forward linear pass on deep ReLU networks and is never looser than ``interval``.
+``interval``, up to a few ulps of its rounding), except in the ``lazy`` variant that searches use
+(:func:`crown_bounds`), which skips most of the forward linear pass on deep ReLU networks and may be
+looser than ``linear``.
 
 Cost: the forward pass, then per unstable unit and per layer below it a product of a ``(2, units)``
 row pair with the layer's weights (gathered over all boxes of the batch, so the work is proportional
@@ -187,14 +188,16 @@ CROWN = {
 }
 
 
-def _backward(layers, data, lam, lower, upper, slopes=None):
+def _backward(layers, data, lam, lower, upper, slopes=None, c=None, err=None):
     """Sound lower bounds (n, r) of the rows ``lam`` (n, r, outputs) of ``layers``' output over the
     boxes, the input coefficients used and the affine constants: ``lam_out · x + const <= row(x)`` at
     every ``x`` of the box (``const`` is the backward constant with every rounding error charged, the
-    concretisation's included). ``data[k]`` is the :data:`CROWN` rule's data of layer ``k``."""
+    concretisation's included). ``data[k]`` is the :data:`CROWN` rule's data of layer ``k``. ``c`` and
+    ``err`` (n, r), optional: a constant and its rounding bound already added to the rows (0 if not
+    given)."""
     n, r = lam.shape[:2]
-    c = np.zeros((n, r))
-    err = np.zeros((n, r))
+    c = np.zeros((n, r)) if c is None else c
+    err = np.zeros((n, r)) if err is None else err
     for k in range(len(layers) - 1, -1, -1):
         layer = layers[k]
         if slopes is not None and k in slopes:  # a ReLU with optimised lower slopes
@@ -227,15 +230,21 @@ def _refine(layers, data, k, z, lower, upper, chunk: int = 512):
     if box.size == 0:
         return z
     lo, hi = lo.copy(), hi.copy()
-    m = lo.shape[1]
+    dense = layers[k - 1]
+    if not isinstance(dense, Dense):  # pragma: no cover - crown refines only after a Dense
+        raise TypeError(f"crown refines the bounds after a Dense layer, not after {type(dense).__name__}")
+    term, vsum = data[k - 1]
+    m = dense.out_size
     for s in range(0, box.size, chunk):
         b, u = box[s:s + chunk], unit[s:s + chunk]
-        p = np.arange(b.size)
-        start = np.zeros((b.size, 2, m))
-        start[p, 0, u] = 1.0
-        start[p, 1, u] = -1.0
-        sub = [tuple(a[b] for a in dk) for dk in data[:k]]
-        val, _, _ = _backward(layers[:k], sub, start, lower[b], upper[b])
+        # the rows +-e_u through the Dense layer below, done here: the step of _back_dense on a unit
+        # row is exact (its products are by 0 and +-1), so it is that step's result, with its error
+        # term (the sum of |lam| term is term[u] alone)
+        start = np.stack([dense.W[u], -dense.W[u]], axis=1)
+        c0 = np.stack([dense.b[u], -dense.b[u]], axis=1)
+        e0 = ((term[b, u] + (m + 2) * ETA * (1.0 + vsum[b])) * SLACK)[:, None] * np.ones(2)
+        sub = [tuple(a[b] for a in dk) for dk in data[:k - 1]]
+        val, _, _ = _backward(layers[:k - 1], sub, start, lower[b], upper[b], c=c0, err=e0)
         lo[b, u] = np.fmax(lo[b, u], val[:, 0])
         hi[b, u] = np.fmin(hi[b, u], -val[:, 1])
     return lo, hi
@@ -249,11 +258,12 @@ def _refined(layers, k, activations) -> bool:
 
 def _lazy_cut(layers) -> int | None:
     """The affine layer before the first refined activation, when every activation from there on is
-    refined too; else None."""
+    refined too and relaxed by lines finer than its interval image (not a LeakyReLU with ``alpha >
+    1``, whose lines are the constant ones of that image); else None."""
     activations, first = 0, None
     for k, layer in enumerate(layers):
         if not layer.is_affine:
-            if _refined(layers, k, activations):
+            if _refined(layers, k, activations) and not (type(layer) is LeakyReLU and layer.alpha > 1):
                 first = k if first is None else first
             elif first is not None:
                 return None
@@ -270,7 +280,7 @@ def _forward(layers, lower, upper, prior, upper_needed: bool, lazy: bool = False
       bounds entering it, once those are refined (DeepPoly's order): the linear functions past that
       point only chose which units to refine and were intersected with the refined bounds. (The
       outputs are then no longer intersected with ``linear``'s, so they may come out looser than
-      those, never than ``interval``'s.)
+      those; not than ``interval``'s, up to a few ulps of its rounding.)
     * Otherwise, where the outputs' backward pass computes both their bounds (``upper_needed``) and
       the chain ends in an activation and an affine layer, those two take the interval rule (``cut``
       is the activation): their linear functions would only bound the outputs, which the backward
@@ -314,10 +324,10 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
 
     ``lazy=True`` stops the forward linear pass at the affine layer before the first refined ReLU when
     every activation past it is refined too (:func:`_forward`): cheaper, and the bounds are no longer
-    intersected with ``linear``'s, so they may be looser than those (on 2 % of small random ReLU
-    networks, up to 1.4x crown's widths; never looser than ``interval``). The search uses it
-    (:data:`nnverify.bounds.SEARCH`), where it pays: on ACAS Xu 1.2-1.36x the boxes in the same time
-    and a smaller gap, decisions 10 % faster (docs/benchmarks.md).
+    intersected with ``linear``'s, so they may be looser than those (on 4-11 % of small random ReLU
+    networks, the more the wider the box, up to 1.5x crown's widths; as :func:`_forward` says). The
+    search uses it (:data:`nnverify.bounds.SEARCH`), where it pays: on ACAS Xu 1.13-1.16x the boxes
+    per second for the same gap at the same boxes, decisions 10-20 % faster (docs/benchmarks.md).
     """
     fwd, cut = _forward(layers, lower, upper, prior, upper_needed, lazy)
     if not any(layer.is_affine for layer in layers):
