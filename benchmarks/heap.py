@@ -83,6 +83,14 @@ def main(argv=None):
         return child(a.child, a.seconds, a.jobs)
     cases = [(c, a.seconds or 10.0) for c in a.cases.split(",")] if a.cases else [
         (c, a.seconds or s) for c, s in CASES]
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import violation_rate
+
+    known = {c for study in (False, True) for c, _, _ in violation_rate.cases(study)}
+    for name, _ in cases:
+        if name not in known:
+            print(f"no case {name!r} here (ACAS Xu needs ../shared/benchmarks/acasxu): skipped")
+    cases = [(c, t) for c, t in cases if c in known]
     micro()
     got = {c: {False: [], True: []} for c, _ in cases}
     for k in range(a.rounds):
