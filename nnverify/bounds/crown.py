@@ -275,7 +275,7 @@ def _forward(layers, lower, upper, prior, upper_needed: bool, lazy: bool = False
     """The forward bounds crown starts from, as ``(bounds, cut)``: ``linear``'s through ``layers[:cut]``;
     the bounds entering the layers past ``cut`` are left to :func:`crown_bounds` (None in ``pre``).
 
-    * ``lazy``, when every activation from the first refined one on is refined: ``cut`` is the affine
+    * ``lazy``, when every activation from the first refined one on is refined (:func:`_lazy_cut`): ``cut`` is the affine
       layer before the first one. From there on each layer's bounds are the interval image of the
       bounds entering it, once those are refined (DeepPoly's order): the linear functions past that
       point only chose which units to refine and were intersected with the refined bounds. (The
