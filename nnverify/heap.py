@@ -49,7 +49,7 @@ def keep_freed_memory(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 
     except (OSError, AttributeError):  # no mallopt
         return False
     # glibc before 2.35 refuses an mmap threshold above HEAP_MAX_SIZE / 2 = 32 MiB (mallopt returns 0)
-    for size in dict.fromkeys((mmap_threshold, min(mmap_threshold, 32 << 20))):
+    for size in (mmap_threshold,) if mmap_threshold <= 32 << 20 else (mmap_threshold, 32 << 20):
         if mallopt(M_MMAP_THRESHOLD, size) == 1:
             break
     else:

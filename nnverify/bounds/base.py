@@ -81,6 +81,14 @@ def _pick(affine, mask):
     return None if affine is None else (affine[0][mask], affine[1][mask])
 
 
+def meet(bounds, known):
+    """``(lower, upper)`` bounds intersected with ``known`` ones (None: as they are); NaN ends give way
+    to the other side's (``fmax``/``fmin``)."""
+    if known is None:
+        return bounds
+    return np.fmax(bounds[0], known[0]), np.fmin(bounds[1], known[1])
+
+
 def propagate(layers, rules, state, apply, keep: bool = False, prior=None):
     """The layer loop of the forward bound methods (``interval``, ``linear``), written once.
 
@@ -96,8 +104,8 @@ def propagate(layers, rules, state, apply, keep: bool = False, prior=None):
     """
     pre = []
     for k, layer in enumerate(layers):
-        if prior is not None and prior[k] is not None:
-            state.lo, state.hi = np.fmax(state.lo, prior[k][0]), np.fmin(state.hi, prior[k][1])
+        if prior is not None:
+            state.lo, state.hi = meet((state.lo, state.hi), prior[k])
         if keep:
             pre.append((state.lo, state.hi))
         state = apply(rules[type(layer)], layer, state)

@@ -48,7 +48,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from nnverify.bounds.base import Bounds
+from nnverify.bounds.base import Bounds, meet
 from nnverify.bounds.interval import IBP
 from nnverify.bounds.linear import linear_bounds
 from nnverify.bounds.relax import leaky_lines, relu_slopes, smooth_lines
@@ -295,9 +295,7 @@ def _forward(layers, lower, upper, prior, upper_needed: bool, lazy: bool = False
     if cut >= len(layers):
         return linear_bounds(layers, lower, upper, keep=True, prior=prior), cut
     head = linear_bounds(layers[:cut], lower, upper, keep=True, prior=None if prior is None else prior[:cut])
-    entering = (head.lower, head.upper)  # layers[cut]
-    if prior is not None and prior[cut] is not None:
-        entering = (np.fmax(entering[0], prior[cut][0]), np.fmin(entering[1], prior[cut][1]))
+    entering = meet((head.lower, head.upper), None if prior is None else prior[cut])  # layers[cut]
     return Bounds(*entering, tuple(head.pre) + (entering,) + (None,) * (len(layers) - cut - 1)), cut
 
 
@@ -339,12 +337,10 @@ def crown_bounds(layers, lower, upper, keep: bool = False, upper_needed: bool = 
         if _refined(layers, k, activations):
             pre[k] = _refine(layers, data, k, pre[k], lower, upper)
             if pre[k + 1] is not None:  # the activation of the refined bounds, kept inside the forward ones
-                act_lo, act_hi = IBP[type(layer)](layer, *pre[k])
-                pre[k + 1] = (np.fmax(pre[k + 1][0], act_lo), np.fmin(pre[k + 1][1], act_hi))
+                pre[k + 1] = meet(pre[k + 1], IBP[type(layer)](layer, *pre[k]))
         if pre[k + 1] is None:  # past the forward pass: the interval image of the (refined) bounds
-            nxt = IBP[type(layer)](layer, *pre[k])
             known = None if prior is None or k + 1 >= len(layers) else prior[k + 1]
-            pre[k + 1] = nxt if known is None else (np.fmax(nxt[0], known[0]), np.fmin(nxt[1], known[1]))
+            pre[k + 1] = meet(IBP[type(layer)](layer, *pre[k]), known)
         if not layer.is_affine:
             activations += 1
         data.append(CROWN[type(layer)].data(layer, pre[k], pre[k + 1]))
