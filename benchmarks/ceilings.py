@@ -15,6 +15,15 @@ a box proved whole):
 * ``alpha``: the bounds of ``--method alpha`` (ReLU lower slopes optimised for each row's minimum);
 * ``exact pre-activations``: crown with every layer's input bounds replaced by the range of the
   ``--points`` sampled points (tighter than any sound bound can be: a ceiling, not a method);
+* ``band, by LP`` (``--band``; a property of one alternative): the box narrowed to ``P``, the part where
+  every row's lower affine bound is ``<= 0`` (all of the box its bounds do not prove safe, so every
+  point they leave unknown). Each ReLU layer's input ranges are taken over ``P`` instead of the box
+  (crown's affine bounds of the layer's inputs minimised by an LP, scipy's HiGHS, layer by layer),
+  crown runs again with them, and the new affine bounds (valid on ``P``) prove more of ``P``, sampled
+  as in ``affine, exactly``. No rounding is charged: a measurement of what bounds over a polytope
+  could give (the cheapest kind of domain that is not a box), not a method;
+* ``band, exact ranges`` (``--band``): the same with the ranges of the sampled points in ``P``: its
+  ceiling;
 * ``unstable units``: the mean count of ReLU units whose crown bounds straddle 0, per box.
 
 Lower is better. A technique that makes each box's bounds tighter gains at most the distance from
@@ -48,15 +57,7 @@ from nnverify.search.compiled import CompiledProperty  # noqa: E402
 def sampled_unknown(compiled, bounds, X):
     """Per box, the share of the points ``X`` (n, s, d) that the affine bounds prove neither safe nor
     violated (exact volumes of the proved sets, up to sampling)."""
-    cl, kl = compiled.excluding(bounds.affine_lower)
-    cu, ku = bounds.affine_upper
-    low = np.einsum("nrd,nsd->nsr", cl, X) + kl[:, None, :]
-    high = np.einsum("nrd,nsd->nsr", cu, X) + ku[:, None, :]
-    safe = np.ones(X.shape[:2], dtype=bool)
-    violated = np.zeros(X.shape[:2], dtype=bool)
-    for idx in compiled.groups:
-        safe &= (low[:, :, idx] > 0).any(axis=2)
-        violated |= (high[:, :, idx] <= 0).all(axis=2)
+    safe, violated = sampled_proofs(compiled, bounds, X)
     s, v = compiled.classify(bounds.lower, bounds.upper)
     return np.where(s | v, 0.0, 1.0 - (safe | violated).mean(axis=1))
 
@@ -68,7 +69,74 @@ def sampled_pre(layers, X):
     return tuple((v.reshape(n, s, -1).min(axis=1), v.reshape(n, s, -1).max(axis=1)) for v in acts)
 
 
-def measure(name, net, prop, boxes, sample, points, seed=0):
+def sampled_proofs(compiled, bounds, X):
+    """Per box and point of ``X`` (n, s, d): (proved safe, proved violated) by the affine bounds."""
+    cl, kl = compiled.excluding(bounds.affine_lower)
+    cu, ku = bounds.affine_upper
+    low = np.einsum("nrd,nsd->nsr", cl, X) + kl[:, None, :]
+    high = np.einsum("nrd,nsd->nsr", cu, X) + ku[:, None, :]
+    safe = np.ones(X.shape[:2], dtype=bool)
+    violated = np.zeros(X.shape[:2], dtype=bool)
+    for idx in compiled.groups:
+        safe &= (low[:, :, idx] > 0).any(axis=2)
+        violated |= (high[:, :, idx] <= 0).all(axis=2)
+    return safe, violated
+
+
+def lp_min(A, c, G, g, lower, upper):
+    """Per row of ``A`` (r, d), the minimum of ``A x + c`` over ``{lower <= x <= upper, G x <= g}``
+    (+inf where that set is empty)."""
+    from scipy.optimize import linprog
+
+    out = np.empty(A.shape[0])
+    sides = list(zip(lower, upper))
+    for i in range(A.shape[0]):
+        res = linprog(A[i], A_ub=G, b_ub=g, bounds=sides, method="highs")
+        out[i] = res.fun + c[i] if res.status == 0 else np.inf
+    return out
+
+
+def band_unknown(compiled, crown, L, H, X, exact: bool):
+    """Per box, the share left unknown once every ReLU layer's input ranges are taken over the band
+    ``P = box ∩ {every row's lower affine bound <= 0}`` (by LP on crown's affine bounds of the layer's
+    inputs, or with ``exact`` the ranges of the points of ``X`` in ``P``) and crown runs again with them."""
+    layers = compiled.layers
+    cl, kl = compiled.excluding(crown.affine_lower)
+    in_band = (np.einsum("nrd,nsd->nsr", cl, X) + kl[:, None, :] <= 0).all(axis=2)
+    prior = [None] * len(layers)
+    if exact:
+        n, s, d = X.shape
+        acts = forward_layers(layers, X.reshape(n * s, d), keep=True)[:-1]
+        some = in_band.any(axis=1)
+        for k, layer in enumerate(layers):
+            if type(layer) is ReLU:
+                a = acts[k].reshape(n, s, -1)
+                lo = np.where(in_band[:, :, None], a, np.inf).min(axis=1)
+                hi = np.where(in_band[:, :, None], a, -np.inf).max(axis=1)
+                prior[k] = (np.where(some[:, None], lo, a.min(axis=1)), np.where(some[:, None], hi, a.max(axis=1)))
+    else:
+        for k, layer in enumerate(layers):
+            if type(layer) is not ReLU:
+                continue
+            bk = crown_bounds(layers[:k], L, H, keep=True, prior=tuple(prior[:k]))
+            (al, cl_), (au, cu) = bk.affine_lower, bk.affine_upper
+            lo, hi = bk.lower.copy(), bk.upper.copy()
+            for i in np.flatnonzero(in_band.any(axis=1)):
+                u = np.flatnonzero((lo[i] < 0) & (hi[i] > 0))
+                if u.size:
+                    G, g = cl[i], -kl[i]
+                    lo[i, u] = np.maximum(lo[i, u], lp_min(al[i, u], cl_[i, u], G, g, L[i], H[i]))
+                    hi[i, u] = np.minimum(hi[i, u], -lp_min(-au[i, u], -cu[i, u], G, g, L[i], H[i]))
+            prior[k] = (lo, hi)
+    again = crown_bounds(layers, L, H, keep=True, prior=tuple(prior))
+    safe, violated = sampled_proofs(compiled, crown, X)
+    safe_p, violated_p = sampled_proofs(compiled, again, X)
+    proved = safe | violated | (in_band & (safe_p | violated_p))
+    s, v = compiled.classify(crown.lower, crown.upper)
+    return np.where(s | v, 0.0, 1.0 - proved.mean(axis=1))
+
+
+def measure(name, net, prop, boxes, sample, points, band=False, seed=0):
     rng = np.random.default_rng(seed)
     drawn = undecided(name, net, prop, boxes, sample, nnverify.VerifyOptions().split, rng)
     if drawn is None:
@@ -85,6 +153,10 @@ def measure(name, net, prop, boxes, sample, points, seed=0):
         "exact pre-activations": unknown(compiled, crown_bounds(layers, L, H, keep=True,
                                                                 prior=sampled_pre(layers, X)), L, H),
     }
+    if band and len(compiled.groups) == 1:
+        with np.errstate(invalid="ignore", over="ignore"):  # an empty band's ranges are empty
+            rows["band, by LP"] = band_unknown(compiled, crown, L, H, X, exact=False)
+            rows["band, exact ranges"] = band_unknown(compiled, crown, L, H, X, exact=True)
     unstable = sum(((lo < 0) & (hi > 0)).sum(axis=1) for layer, (lo, hi) in zip(layers, crown.pre)
                    if type(layer) is ReLU)
     print(f"{name}: {L.shape[0]} of {left} undecided boxes after {bounded} boxes; mean unknown share")
@@ -100,9 +172,10 @@ def main(argv=None):
     ap.add_argument("--boxes", type=int, default=100_000, help="boxes of the search whose undecided boxes are drawn")
     ap.add_argument("--sample", type=int, default=600, help="undecided boxes drawn")
     ap.add_argument("--points", type=int, default=2000, help="points sampled per drawn box")
+    ap.add_argument("--band", action="store_true", help="also the band rows (an LP per unstable unit: minutes)")
     a = ap.parse_args(argv)
     for name, net, prop in violation_rate.by_name(a.cases):
-        measure(name, net, prop, a.boxes, a.sample, a.points)
+        measure(name, net, prop, a.boxes, a.sample, a.points, a.band)
 
 
 if __name__ == "__main__":
