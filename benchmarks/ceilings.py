@@ -23,7 +23,10 @@ a box proved whole):
   as in ``affine, exactly``. No rounding is charged: a measurement of what bounds over a polytope
   could give (the cheapest kind of domain that is not a box), not a method;
 * ``band, exact ranges`` (``--band``): the same with the ranges of the sampled points in ``P``: its
-  ceiling;
+  ceiling. Sampled ranges are narrower than the true ones, the more so the fewer points (``P`` holds
+  only part of them), so this ceiling, like ``exact pre-activations``, rises with ``--points``;
+* ``exact pre, sampled`` (``--band``): ``exact pre-activations`` with the proved sets sampled, as in
+  the band rows (what to compare ``band, exact ranges`` with);
 * ``unstable units``: the mean count of ReLU units whose crown bounds straddle 0, per box.
 
 Lower is better. A technique that makes each box's bounds tighter gains at most the distance from
@@ -84,15 +87,20 @@ def sampled_proofs(compiled, bounds, X):
 
 
 def lp_min(A, c, G, g, lower, upper):
-    """Per row of ``A`` (r, d), the minimum of ``A x + c`` over ``{lower <= x <= upper, G x <= g}``
-    (+inf where that set is empty)."""
+    """Per row of ``A`` (r, d), the minimum of ``A x + c`` over ``{lower <= x <= upper, G x <= g}``;
+    ``-inf`` (no tightening, with a warning) where the LP does not solve. The set holds a sampled point
+    wherever this is called, so "infeasible" is a solver failure too: it must not narrow a range."""
+    import warnings
+
     from scipy.optimize import linprog
 
     out = np.empty(A.shape[0])
     sides = list(zip(lower, upper))
     for i in range(A.shape[0]):
         res = linprog(A[i], A_ub=G, b_ub=g, bounds=sides, method="highs")
-        out[i] = res.fun + c[i] if res.status == 0 else np.inf
+        out[i] = res.fun + c[i] if res.status == 0 else -np.inf
+        if res.status != 0:
+            warnings.warn(f"linprog: {res.message} (the range is left as it was)", stacklevel=2)
     return out
 
 
@@ -154,9 +162,11 @@ def measure(name, net, prop, boxes, sample, points, band=False, seed=0):
                                                                 prior=sampled_pre(layers, X)), L, H),
     }
     if band and len(compiled.groups) == 1:
-        with np.errstate(invalid="ignore", over="ignore"):  # an empty band's ranges are empty
-            rows["band, by LP"] = band_unknown(compiled, crown, L, H, X, exact=False)
-            rows["band, exact ranges"] = band_unknown(compiled, crown, L, H, X, exact=True)
+        rows["band, by LP"] = band_unknown(compiled, crown, L, H, X, exact=False)
+        rows["band, exact ranges"] = band_unknown(compiled, crown, L, H, X, exact=True)
+        # the box's ceiling with its proved sets sampled too, to compare with the band's like for like
+        rows["exact pre, sampled"] = sampled_unknown(compiled, crown_bounds(layers, L, H, keep=True,
+                                                                            prior=sampled_pre(layers, X)), X)
     unstable = sum(((lo < 0) & (hi > 0)).sum(axis=1) for layer, (lo, hi) in zip(layers, crown.pre)
                    if type(layer) is ReLU)
     print(f"{name}: {L.shape[0]} of {left} undecided boxes after {bounded} boxes; mean unknown share")
