@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -65,11 +66,21 @@ def sampled_unknown(compiled, bounds, X):
     return np.where(s | v, 0.0, 1.0 - (safe | violated).mean(axis=1))
 
 
-def sampled_pre(layers, X):
-    """Per layer, the (min, max) over the points of each box of the values entering it."""
+def sampled_pre(layers, X, mask=None):
+    """Per layer, the (min, max) over the points of each box of the values entering it; with ``mask``
+    (n, s), over the masked points of each box (all of them in a box with none masked)."""
     n, s, d = X.shape
     acts = forward_layers(layers, X.reshape(n * s, d), keep=True)[:-1]
-    return tuple((v.reshape(n, s, -1).min(axis=1), v.reshape(n, s, -1).max(axis=1)) for v in acts)
+    if mask is not None:
+        mask = np.where(mask.any(axis=1, keepdims=True), mask, True)[:, :, None]
+    out = []
+    for v in acts:
+        v = v.reshape(n, s, -1)
+        if mask is None:
+            out.append((v.min(axis=1), v.max(axis=1)))
+        else:
+            out.append((np.where(mask, v, np.inf).min(axis=1), np.where(mask, v, -np.inf).max(axis=1)))
+    return tuple(out)
 
 
 def sampled_proofs(compiled, bounds, X):
@@ -90,9 +101,7 @@ def lp_min(A, c, G, g, lower, upper):
     """Per row of ``A`` (r, d), the minimum of ``A x + c`` over ``{lower <= x <= upper, G x <= g}``;
     ``-inf`` (no tightening, with a warning) where the LP does not solve. The set holds a sampled point
     wherever this is called, so "infeasible" is a solver failure too: it must not narrow a range."""
-    import warnings
-
-    from scipy.optimize import linprog
+    from scipy.optimize import linprog  # here: only --band needs scipy
 
     out = np.empty(A.shape[0])
     sides = list(zip(lower, upper))
@@ -104,24 +113,20 @@ def lp_min(A, c, G, g, lower, upper):
     return out
 
 
-def band_unknown(compiled, crown, L, H, X, exact: bool):
+def band_unknown(compiled, crown, proofs, L, H, X, exact: bool):
     """Per box, the share left unknown once every ReLU layer's input ranges are taken over the band
     ``P = box ∩ {every row's lower affine bound <= 0}`` (by LP on crown's affine bounds of the layer's
-    inputs, or with ``exact`` the ranges of the points of ``X`` in ``P``) and crown runs again with them."""
+    inputs, or with ``exact`` the ranges of the points of ``X`` in ``P``) and crown runs again with them.
+    ``proofs``: what ``crown`` proves of the points, :func:`sampled_proofs` (a property of one
+    alternative, so ``P``'s points are those not proved safe)."""
     layers = compiled.layers
-    cl, kl = compiled.excluding(crown.affine_lower)
-    in_band = (np.einsum("nrd,nsd->nsr", cl, X) + kl[:, None, :] <= 0).all(axis=2)
+    safe, violated = proofs
+    in_band = ~safe
+    cl, kl = compiled.excluding(crown.affine_lower)  # P: cl x + kl <= 0, row by row
     prior = [None] * len(layers)
     if exact:
-        n, s, d = X.shape
-        acts = forward_layers(layers, X.reshape(n * s, d), keep=True)[:-1]
-        some = in_band.any(axis=1)
-        for k, layer in enumerate(layers):
-            if type(layer) is ReLU:
-                a = acts[k].reshape(n, s, -1)
-                lo = np.where(in_band[:, :, None], a, np.inf).min(axis=1)
-                hi = np.where(in_band[:, :, None], a, -np.inf).max(axis=1)
-                prior[k] = (np.where(some[:, None], lo, a.min(axis=1)), np.where(some[:, None], hi, a.max(axis=1)))
+        ranges = sampled_pre(layers, X, in_band)
+        prior = [ranges[k] if type(layer) is ReLU else None for k, layer in enumerate(layers)]
     else:
         for k, layer in enumerate(layers):
             if type(layer) is not ReLU:
@@ -137,7 +142,6 @@ def band_unknown(compiled, crown, L, H, X, exact: bool):
                     hi[i, u] = np.minimum(hi[i, u], -lp_min(-au[i, u], -cu[i, u], G, g, L[i], H[i]))
             prior[k] = (lo, hi)
     again = crown_bounds(layers, L, H, keep=True, prior=tuple(prior))
-    safe, violated = sampled_proofs(compiled, crown, X)
     safe_p, violated_p = sampled_proofs(compiled, again, X)
     proved = safe | violated | (in_band & (safe_p | violated_p))
     s, v = compiled.classify(crown.lower, crown.upper)
@@ -154,19 +158,19 @@ def measure(name, net, prop, boxes, sample, points, band=False, seed=0):
     X = L[:, None, :] + rng.random((L.shape[0], points, L.shape[1])) * (H - L)[:, None, :]
     layers = compiled.layers
     crown = crown_bounds(layers, L, H, keep=True)
+    exact = crown_bounds(layers, L, H, keep=True, prior=sampled_pre(layers, X))  # the box's ceiling
     rows = {
         "crown": unknown(compiled, crown, L, H),
         "affine, exactly": sampled_unknown(compiled, crown, X),
         "alpha": unknown(compiled, get_method("alpha")(layers, L, H, keep=True), L, H),
-        "exact pre-activations": unknown(compiled, crown_bounds(layers, L, H, keep=True,
-                                                                prior=sampled_pre(layers, X)), L, H),
+        "exact pre-activations": unknown(compiled, exact, L, H),
     }
     if band and len(compiled.groups) == 1:
-        rows["band, by LP"] = band_unknown(compiled, crown, L, H, X, exact=False)
-        rows["band, exact ranges"] = band_unknown(compiled, crown, L, H, X, exact=True)
+        proofs = sampled_proofs(compiled, crown, X)
+        rows["band, by LP"] = band_unknown(compiled, crown, proofs, L, H, X, exact=False)
+        rows["band, exact ranges"] = band_unknown(compiled, crown, proofs, L, H, X, exact=True)
         # the box's ceiling with its proved sets sampled too, to compare with the band's like for like
-        rows["exact pre, sampled"] = sampled_unknown(compiled, crown_bounds(layers, L, H, keep=True,
-                                                                            prior=sampled_pre(layers, X)), X)
+        rows["exact pre, sampled"] = sampled_unknown(compiled, exact, X)
     unstable = sum(((lo < 0) & (hi > 0)).sum(axis=1) for layer, (lo, hi) in zip(layers, crown.pre)
                    if type(layer) is ReLU)
     print(f"{name}: {L.shape[0]} of {left} undecided boxes after {bounded} boxes; mean unknown share")
